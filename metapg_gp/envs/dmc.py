@@ -1,0 +1,246 @@
+"""RWRL cartpole and walker: dm_control domains with a perturbed length, as gymnasium envs.
+
+The perturbations are those of the Real-World RL suite (Dulac-Arnold et al., 2021), which the
+paper uses (App. C): the XML of the dm_control domain is edited with lxml and rebuilt through
+the domain's own ``Physics`` and task class. With the training value the edit rewrites the
+default numbers, so the env equals ``dm_control.suite.load(domain, task)``.
+
+dm_control is imported inside functions only (after ``MUJOCO_GL`` defaults to ``disable``):
+rendering is never used, and importing this module does no work.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+if TYPE_CHECKING:
+    from dm_control.rl import control
+    from dm_control.suite import base
+    from gymnasium.vector import SyncVectorEnv
+
+DOMAINS = ("cartpole", "walker")
+CARTPOLE_TASKS = ("swingup", "balance")
+WALKER_TASKS = ("walk", "stand")
+WALKER_CONTROL_TIMESTEP = 0.025  # dm_control.suite.walker._CONTROL_TIMESTEP (40 Hz, 10 substeps)
+WALKER_MOVE_SPEED = {"walk": 1.0, "stand": 0.0}  # suite.walker._WALK_SPEED; stand = 0
+
+
+def _suite_module(domain: str) -> Any:
+    os.environ.setdefault("MUJOCO_GL", "disable")  # headless; must precede the first import
+    if domain == "cartpole":
+        from dm_control.suite import cartpole
+
+        return cartpole
+    if domain == "walker":
+        from dm_control.suite import walker
+
+        return walker
+    raise ValueError(f"unknown dm_control domain {domain!r}; expected one of: {', '.join(DOMAINS)}")
+
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def cartpole_xml(pole_length: float) -> bytes:
+    """Cartpole XML with pole length ``L`` (RWRL ``pole_length``).
+
+    The pole geom (default class ``pole``) becomes ``fromto="0 0 0 0 0 L"`` with mass ``L/10``
+    (constant density; ``L = 1`` gives the default ``fromto``, mass 0.1).
+
+    Args:
+        pole_length: Pole length ``L`` in meters (default 1.0).
+    """
+    from lxml import etree
+
+    xml, _ = _suite_module("cartpole").get_model_and_assets()
+    root = etree.fromstring(xml)
+    pole = root.find("./default/default/geom")
+    pole.set("fromto", f"0 0 0 0 0 {_num(pole_length)}")
+    pole.set("mass", _num(pole_length / 10.0))
+    return etree.tostring(root, pretty_print=True)
+
+
+def walker_xml(thigh_length: float) -> bytes:
+    """Walker XML with thigh length ``L`` (RWRL ``thigh_length``; default 0.225).
+
+    Both thigh capsules get ``pos="0 0 -L"`` and ``size="0.05 L"`` (half-length ``L``, hanging
+    from the hip) and both leg bodies ``pos="0 0 -(0.25 + 2L)"`` (the knee at the thigh's end:
+    the leg's knee joint sits 0.25 above its body origin). ``L = 0.225`` reproduces the default
+    XML exactly (thigh pos -0.225, leg pos -0.7).
+
+    Args:
+        thigh_length: Half-length ``L`` of the thigh capsule in meters.
+    """
+    from lxml import etree
+
+    xml, _ = _suite_module("walker").get_model_and_assets()
+    root = etree.fromstring(xml)
+    for thigh in root.findall("./worldbody/body/body/geom"):
+        thigh.set("pos", f"0 0 {_num(-thigh_length)}")
+        thigh.set("size", f"0.05 {_num(thigh_length)}")
+    for leg in root.findall("./worldbody/body/body/body"):
+        leg.set("pos", f"0 0 {_num(-(0.25 + 2 * thigh_length))}")
+    return etree.tostring(root, pretty_print=True)
+
+
+def build_physics(domain: str, config: Mapping[str, float]) -> Any:
+    """The domain's ``Physics`` compiled from the edited XML and the suite's assets.
+
+    Args:
+        domain: ``"cartpole"`` (config ``{"pole_length": L}``) or ``"walker"``
+            (config ``{"thigh_length": L}``).
+        config: The perturbed parameter.
+    """
+    module = _suite_module(domain)
+    _, assets = module.get_model_and_assets()
+    if domain == "cartpole":
+        xml = cartpole_xml(config["pole_length"])
+    else:
+        xml = walker_xml(config["thigh_length"])
+    return module.Physics.from_xml_string(xml, assets)
+
+
+def build_task(domain: str, task: str, seed: int | None = None) -> base.Task:
+    """The suite's task object for ``domain``/``task`` (dense rewards, as the suite's tasks).
+
+    Args:
+        domain: ``"cartpole"`` or ``"walker"``.
+        task: ``"swingup"``/``"balance"`` (cartpole) or ``"walk"``/``"stand"`` (walker).
+        seed: Seed of the task's ``RandomState`` (initial-state noise).
+    """
+    module = _suite_module(domain)
+    tasks = CARTPOLE_TASKS if domain == "cartpole" else WALKER_TASKS
+    if task not in tasks:
+        raise ValueError(f"unknown task {task!r} for {domain}; expected one of: {', '.join(tasks)}")
+    if domain == "cartpole":
+        return module.Balance(swing_up=task == "swingup", sparse=False, random=seed)
+    return module.PlanarWalker(move_speed=WALKER_MOVE_SPEED[task], random=seed)
+
+
+def build_control_env(physics: Any, domain: str, task: str, seed: int | None) -> control.Environment:
+    """``control.Environment`` with the suite's control timestep and no time limit.
+
+    The episode length is enforced by :class:`DmcEnv` (truncation), so the env can be
+    stepped as long as the caller wants.
+    """
+    from dm_control.rl import control
+
+    timestep = WALKER_CONTROL_TIMESTEP if domain == "walker" else None
+    return control.Environment(physics, build_task(domain, task, seed), control_timestep=timestep)
+
+
+class DmcEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A dm_control ``control.Environment`` as a gymnasium env with flat float32 observations.
+
+    Observations are the task's observation dict concatenated in its order (as dm_control's
+    ``flat_observation``). Seeding replaces the task's ``RandomState``, so
+    ``reset(seed=k)`` starts where ``suite.load(..., task_kwargs={"random": k}).reset()`` does.
+
+    Args:
+        env: The dm_control environment (built with an infinite time limit).
+        episode_length: Steps after which an episode is truncated.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, env: control.Environment, *, episode_length: int) -> None:
+        self.dm_env = env
+        self.episode_length = episode_length
+        act = env.action_spec()
+        self.action_space = spaces.Box(
+            act.minimum.astype(np.float32), act.maximum.astype(np.float32), dtype=np.float32
+        )
+        dim = sum(int(np.prod(s.shape)) for s in env.observation_spec().values())
+        self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float32)
+        self._t = 0
+
+    @property
+    def physics(self) -> Any:
+        """The MuJoCo physics of the env (for inspection)."""
+        return self.dm_env.physics
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Starts an episode; ``seed`` re-seeds the task's initial-state noise."""
+        super().reset(seed=seed)
+        if seed is not None:
+            self.dm_env.task._random = np.random.RandomState(seed)
+        self._t = 0
+        return _flatten(self.dm_env.reset().observation), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One control step; ``truncated`` after ``episode_length`` steps."""
+        ts = self.dm_env.step(np.asarray(action, dtype=np.float64))
+        self._t += 1
+        terminated = bool(ts.last())  # no time limit inside: LAST means the task ended it
+        truncated = not terminated and self._t >= self.episode_length
+        return _flatten(ts.observation), float(ts.reward), terminated, truncated, {}
+
+
+def _flatten(observation: Mapping[str, Any]) -> np.ndarray:
+    parts = [np.asarray(v, dtype=np.float32).ravel() for v in observation.values()]
+    return np.concatenate(parts)
+
+
+def make_dmc(
+    domain: str,
+    config: Mapping[str, float],
+    *,
+    task: str,
+    episode_length: int,
+    seed: int | None = None,
+) -> DmcEnv:
+    """One RWRL-perturbed dm_control env as a gymnasium env (an ``EnvSpec.factory``).
+
+    Args:
+        domain: ``"cartpole"`` or ``"walker"``.
+        config: ``{"pole_length": L}`` or ``{"thigh_length": L}``.
+        task: Task variant (see :func:`build_task`).
+        episode_length: Steps per episode (1,000 in the paper: 10 s cartpole, 25 s walker).
+        seed: Seed of the task's initial-state noise and of the action space.
+    """
+    physics = build_physics(domain, config)
+    env = DmcEnv(build_control_env(physics, domain, task, seed), episode_length=episode_length)
+    if seed is not None:
+        env.action_space.seed(seed)
+    return env
+
+
+def make_dmc_vector(
+    domain: str,
+    configs: Sequence[Mapping[str, float]],
+    *,
+    task: str,
+    episode_length: int,
+) -> SyncVectorEnv:
+    """A ``SyncVectorEnv`` of dm_control envs, one per config (an ``EnvSpec.vector_factory``).
+
+    Each distinct config is compiled once (XML parse and model compile take ~0.1 s); sub-envs
+    with equal configs share the read-only ``MjModel`` and own their ``MjData``.
+
+    Args:
+        domain: ``"cartpole"`` or ``"walker"``.
+        configs: One config per sub-env.
+        task: Task variant.
+        episode_length: Steps per episode.
+    """
+    from gymnasium.vector import SyncVectorEnv
+
+    compiled: dict[tuple[tuple[str, float], ...], Any] = {}
+
+    def env_fn(config: Mapping[str, float]) -> DmcEnv:
+        key = tuple(sorted(config.items()))
+        if key not in compiled:
+            compiled[key] = build_physics(domain, config)
+        physics = compiled[key].copy(share_model=True)
+        return DmcEnv(build_control_env(physics, domain, task, None), episode_length=episode_length)
+
+    return SyncVectorEnv([lambda c=c: env_fn(c) for c in configs])

@@ -1,0 +1,358 @@
+"""The genome: a loss DAG stored as a list of nodes (DESIGN.md "The genome", CGP layout).
+
+Input nodes come first in the language's fixed order, then operation nodes whose arguments
+point only at earlier nodes, then the output nodes (``policy_loss``, ``critic_loss``). The size
+is bounded (60 for RWRL/Gym, 80 for Brax; paper Sec. 3.1). Only nodes reachable from an output
+are active; shapes are propagated node by node (paper Sec. 3.3 "Operation consistency").
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from metapg_gp.kinds import Shape, ShapeError, Tensor, format_shape
+from metapg_gp.languages import get_language
+from metapg_gp.primitive_set import TypedPrimitiveSet
+
+FORMAT = "metapg-graph/1"
+DEFAULT_MAX_SIZE = 60
+
+
+class GraphError(ValueError):
+    """A malformed graph: unknown op, bad argument index or kind, wrong layout."""
+
+
+@dataclass(frozen=True)
+class Node:
+    """One node: an op (or input/output name) and the indices of its arguments."""
+
+    op: str
+    args: tuple[int, ...] = ()
+
+
+class LossGraph:
+    """A typed loss DAG over a primitive set.
+
+    Args:
+        nodes: Inputs, then operations, then outputs.
+        max_size: Maximum number of nodes (inputs and outputs included).
+        language: Name of the primitive set (see :mod:`metapg_gp.languages`).
+        name: Optional human name (zoo entries carry one); not part of identity.
+
+    Raises:
+        GraphError: when the layout, an op name, an argument index or a kind is wrong.
+    """
+
+    def __init__(self, nodes: Iterable[Node], *, max_size: int = DEFAULT_MAX_SIZE,
+                 language: str = "actor_critic", name: str | None = None) -> None:
+        self.nodes: tuple[Node, ...] = tuple(nodes)
+        self.max_size = max_size
+        self.language = language
+        self.name = name
+        self._validate()
+
+    # ----------------------------------------------------------------- structure
+    @property
+    def pset(self) -> TypedPrimitiveSet:
+        return get_language(self.language)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.pset.inputs)
+
+    @property
+    def op_indices(self) -> range:
+        """Indices of operation nodes."""
+        return range(self.n_inputs, len(self.nodes) - len(self.pset.outputs))
+
+    @property
+    def output_indices(self) -> dict[str, int]:
+        n = len(self.nodes)
+        names = self.pset.output_names
+        return {o: n - len(names) + k for k, o in enumerate(names)}
+
+    def kind(self, i: int) -> type:
+        """Kind of the value node ``i`` produces (outputs produce a Tensor loss)."""
+        op = self.nodes[i].op
+        pset = self.pset
+        if op in pset.inputs:
+            return pset.inputs[op].kind
+        if op in pset.ops:
+            return pset.ops[op].out_kind
+        return Tensor
+
+    def arg_kinds(self, i: int) -> tuple[type, ...]:
+        """Kinds node ``i`` expects for its arguments."""
+        op = self.nodes[i].op
+        if op in self.pset.ops:
+            return self.pset.ops[op].in_kinds
+        if op in self.pset.outputs:
+            return (Tensor,)
+        return ()
+
+    def _validate(self) -> None:
+        pset = self.pset
+        inputs, outputs = pset.input_names, pset.output_names
+        n = len(self.nodes)
+        if n > self.max_size:
+            raise GraphError(f"graph has {n} nodes, more than max_size={self.max_size}")
+        if n < len(inputs) + len(outputs):
+            raise GraphError(f"graph has {n} nodes; it needs at least the {len(inputs)} inputs "
+                             f"and {len(outputs)} outputs")
+        head = tuple(nd.op for nd in self.nodes[:len(inputs)])
+        if head != inputs:
+            raise GraphError(f"graph must start with the inputs {list(inputs)}, got {list(head)}")
+        tail = tuple(nd.op for nd in self.nodes[n - len(outputs):])
+        if tail != outputs:
+            raise GraphError(f"graph must end with the outputs {list(outputs)}, got {list(tail)}")
+        for i, node in enumerate(self.nodes):
+            if i < len(inputs):
+                if node.args:
+                    raise GraphError(f"input node {i} ({node.op}) cannot have arguments")
+                continue
+            if i < n - len(outputs) and node.op not in pset.ops:
+                raise GraphError(f"node {i}: unknown op {node.op!r}")
+            want = self.arg_kinds(i)
+            if len(node.args) != len(want):
+                raise GraphError(f"node {i} ({node.op}) takes {len(want)} arguments, "
+                                 f"got {len(node.args)}")
+            for a, k in zip(node.args, want):
+                if not (isinstance(a, int) and 0 <= a < i) or a >= n - len(outputs):
+                    raise GraphError(f"node {i} ({node.op}): argument {a} must point at an "
+                                     f"earlier input or operation node")
+                if self.kind(a) is not k:
+                    raise GraphError(f"node {i} ({node.op}): argument {a} is a "
+                                     f"{self.kind(a).__name__}, expected {k.__name__}")
+
+    # ----------------------------------------------------------------- activity and shapes
+    def active(self, output: str | None = None) -> frozenset[int]:
+        """Nodes reachable from one output (or from both); outputs themselves excluded."""
+        outs = self.output_indices
+        stack = [self.nodes[outs[o]].args[0] for o in ([output] if output else outs)]
+        seen: set[int] = set()
+        while stack:
+            i = stack.pop()
+            if i not in seen:
+                seen.add(i)
+                stack.extend(self.nodes[i].args)
+        return frozenset(seen)
+
+    @cached_property
+    def _shape_info(self) -> tuple[tuple[Shape | None, ...], dict[int, str]]:
+        pset = self.pset
+        shapes: list[Shape | None] = []
+        errors: dict[int, str] = {}
+        for i, node in enumerate(self.nodes):
+            if node.op in pset.inputs:
+                shapes.append(pset.inputs[node.op].shape)
+                continue
+            bad = [a for a in node.args if a in errors]
+            if bad:
+                errors[i] = f"depends on inconsistent node {bad[0]}"
+                shapes.append(None)
+                continue
+            if node.op in pset.outputs:
+                shapes.append(shapes[node.args[0]])
+                continue
+            try:
+                shapes.append(pset.ops[node.op].shape(*(shapes[a] for a in node.args)))
+            except ShapeError as exc:
+                errors[i] = f"{node.op}({', '.join(format_shape(shapes[a]) for a in node.args)})"\
+                            f": {exc}"
+                shapes.append(None)
+        return tuple(shapes), errors
+
+    @property
+    def shapes(self) -> tuple[Shape | None, ...]:
+        """Symbolic shape of every node (None for networks and inconsistent nodes)."""
+        return self._shape_info[0]
+
+    def shape_ok(self, i: int) -> bool:
+        """Whether node ``i`` is shape-consistent."""
+        return i not in self._shape_info[1]
+
+    def errors(self) -> list[str]:
+        """Consistency errors among active nodes and outputs (empty when consistent)."""
+        errs = self._shape_info[1]
+        relevant = sorted(self.active() | set(self.output_indices.values()))
+        return [f"node {i}: {errs[i]}" for i in relevant if i in errs]
+
+    @property
+    def is_consistent(self) -> bool:
+        return not self.errors()
+
+    # ----------------------------------------------------------------- identity, copies
+    def replace(self, nodes: Iterable[Node]) -> LossGraph:
+        """A graph of the same size limit and language with other nodes."""
+        return type(self)(nodes, max_size=self.max_size, language=self.language, name=None)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LossGraph) and (self.nodes, self.language) == \
+            (other.nodes, other.language)
+
+    def __hash__(self) -> int:
+        return hash((self.nodes, self.language))
+
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    def __repr__(self) -> str:
+        label = f" {self.name!r}" if self.name else ""
+        return f"<LossGraph{label}: {len(self.nodes)} nodes, {len(self.active())} active>"
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_shape_info", None)
+        return state
+
+    # ----------------------------------------------------------------- JSON
+    def to_dict(self) -> dict[str, Any]:
+        """Stable JSON-able form: ``{"format", "language", "max_size", "nodes": [{op, args}]}``."""
+        d: dict[str, Any] = {"format": FORMAT, "language": self.language,
+                             "max_size": self.max_size,
+                             "nodes": [{"op": nd.op, "args": list(nd.args)} for nd in self.nodes]}
+        if self.name:
+            d["name"] = self.name
+        return d
+
+    def to_json(self, indent: int | None = None) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    @classmethod
+    def from_dict(cls, d: Any) -> LossGraph:
+        """Inverse of :meth:`to_dict`. Raises GraphError with one clear line."""
+        if not isinstance(d, dict) or not isinstance(d.get("nodes"), list):
+            raise GraphError("graph JSON must be an object with a 'nodes' list")
+        if d.get("format", FORMAT) != FORMAT:
+            raise GraphError(f"unsupported graph format {d.get('format')!r}; expected {FORMAT}")
+        nodes = []
+        for k, raw in enumerate(d["nodes"]):
+            if not isinstance(raw, dict) or not isinstance(raw.get("op"), str):
+                raise GraphError(f"node {k} must be an object with an 'op' string")
+            args = raw.get("args", [])
+            if not isinstance(args, list) or not all(isinstance(a, int) for a in args):
+                raise GraphError(f"node {k}: 'args' must be a list of integers")
+            nodes.append(Node(raw["op"], tuple(args)))
+        try:
+            return cls(nodes, max_size=int(d.get("max_size", DEFAULT_MAX_SIZE)),
+                       language=str(d.get("language", "actor_critic")), name=d.get("name"))
+        except ValueError as exc:
+            raise GraphError(str(exc)) from None
+
+    @classmethod
+    def from_json(cls, text: str) -> LossGraph:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise GraphError(f"malformed graph JSON: {exc}") from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LossGraph:
+        """Read a graph JSON file."""
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise GraphError(f"cannot read graph file {path}: {exc.strerror}") from None
+        return cls.from_json(text)
+
+
+# --------------------------------------------------------------------- random nodes and graphs
+def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
+                language: str = "actor_critic", consistent: bool = True,
+                tries: int = 50) -> Node:
+    """A random operation node whose arguments point into ``prefix`` with valid kinds.
+
+    With ``consistent``, arguments are drawn among shape-consistent nodes and the op's shape
+    rule must accept them (up to ``tries`` draws, then a safe unary op on a valid tensor).
+    """
+    nodes = list(prefix.nodes if isinstance(prefix, LossGraph) else prefix)
+    pset = get_language(language)
+    info = _PrefixInfo(nodes, pset)
+    ops = list(pset.ops.values())
+    for _ in range(tries):
+        spec = rng.choice(ops)
+        args = []
+        for k in spec.in_kinds:
+            pool = info.by_kind(k, consistent)
+            if not pool:
+                break
+            args.append(rng.choice(pool))
+        else:
+            if not consistent:
+                return Node(spec.name, tuple(args))
+            try:
+                spec.shape(*(info.shapes[a] for a in args))
+            except ShapeError:
+                continue
+            return Node(spec.name, tuple(args))
+    tensors = info.by_kind(Tensor, True)
+    return Node("abs", (rng.choice(tensors),))
+
+
+class _PrefixInfo:
+    """Kinds and shapes of a node prefix (ops only; no outputs)."""
+
+    def __init__(self, nodes: Sequence[Node], pset: TypedPrimitiveSet) -> None:
+        self.kinds: list[type] = []
+        self.shapes: list[Shape | None] = []
+        self.ok: list[bool] = []
+        for node in nodes:
+            if node.op in pset.inputs:
+                spec = pset.inputs[node.op]
+                self.kinds.append(spec.kind)
+                self.shapes.append(spec.shape)
+                self.ok.append(True)
+                continue
+            op = pset.ops[node.op]
+            self.kinds.append(op.out_kind)
+            good = all(self.ok[a] for a in node.args)
+            shape = None
+            if good:
+                try:
+                    shape = op.shape(*(self.shapes[a] for a in node.args))
+                except ShapeError:
+                    good = False
+            self.shapes.append(shape)
+            self.ok.append(good)
+
+    def by_kind(self, kind: type, consistent: bool) -> list[int]:
+        return [i for i, k in enumerate(self.kinds) if k is kind and (self.ok[i] or not consistent)]
+
+
+def random_graph(rng: random.Random, *, size: int = DEFAULT_MAX_SIZE,
+                 language: str = "actor_critic", consistent: bool = True) -> LossGraph:
+    """A random graph of exactly ``size`` nodes; outputs point at random tensor nodes."""
+    pset = get_language(language)
+    nodes = [Node(n) for n in pset.input_names]
+    for _ in range(size - len(nodes) - len(pset.outputs)):
+        nodes.append(random_node(nodes, rng, language=language, consistent=consistent))
+    info = _PrefixInfo(nodes, pset)
+    pool = info.by_kind(Tensor, consistent)
+    for out in pset.output_names:
+        nodes.append(Node(out, (rng.choice(pool),)))
+    return LossGraph(nodes, max_size=size, language=language)
+
+
+def pad(graph: LossGraph, rng: random.Random, size: int | None = None) -> LossGraph:
+    """Insert random consistent inactive operation nodes at random places up to ``size``.
+
+    Active nodes and the losses are unchanged; the padding gives mutation neutral drift
+    (paper App. B, "Warm-starting").
+    """
+    size = graph.max_size if size is None else size
+    nodes = list(graph.nodes)
+    n_out = len(graph.pset.outputs)
+    while len(nodes) < size:
+        p = rng.randint(graph.n_inputs, len(nodes) - n_out)
+        new = random_node(nodes[:p], rng, language=graph.language)
+        shifted = [Node(nd.op, tuple(a + (a >= p) for a in nd.args)) for nd in nodes[p:]]
+        nodes = nodes[:p] + [new] + shifted
+    return LossGraph(nodes, max_size=max(size, graph.max_size), language=graph.language,
+                     name=graph.name)

@@ -1,0 +1,137 @@
+"""The contract between a loss graph and the networks it trains (DESIGN.md "Compile and train").
+
+A compiled loss sees the networks only through :class:`Networks`, and the replay batch only
+through :class:`LossInputs`, so the SB3 subclass and the lockstep trainer share one compiled
+loss. The tanh-squashed Gaussian follows SB3's ``SquashedDiagGaussianDistribution`` exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple, Protocol
+
+import torch
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3 sac/policies.py
+_SQUASH_EPS = 1e-6  # SB3 SquashedDiagGaussianDistribution.epsilon
+
+
+class LossInputs(NamedTuple):
+    """One replay minibatch, tensors ``[..., B, d]`` (SB3's ``ReplayBufferSamples``, typed).
+
+    Attributes:
+        s: States ``[B, S]``.
+        a: Actions in the policy's [-1, 1] space ``[B, A]``.
+        r: Rewards, already multiplied by the reward scale ``[B, 1]``.
+        s_next: Next states ``[B, S]``.
+        gamma: Per-sample discount ``gamma * (1 - done)`` ``[B, 1]``.
+    """
+
+    s: torch.Tensor
+    a: torch.Tensor
+    r: torch.Tensor
+    s_next: torch.Tensor
+    gamma: torch.Tensor
+
+
+class DistParams(NamedTuple):
+    """Pre-squash Gaussian parameters of ``pi(.|state)``; ``log_std`` already clamped."""
+
+    mean: torch.Tensor
+    log_std: torch.Tensor
+
+
+class Networks(Protocol):
+    """What a compiled loss calls. Shapes carry any leading dims ``[...]``."""
+
+    def policy(self, state: torch.Tensor) -> DistParams:
+        """Gaussian parameters for states ``[..., B, S]`` -> two ``[..., B, A]``."""
+        ...
+
+    def critic(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """All K critics stacked on the last axis: ``[..., B, K]``."""
+        ...
+
+    def target_critic(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Target critics (Polyak copies, never trained): ``[..., B, K]``."""
+        ...
+
+
+def squash_sample(dist: DistParams, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reparameterized sample: returns ``(tanh(u), u)`` with ``u = mean + std * noise``."""
+    u = dist.mean + dist.log_std.exp() * noise
+    return torch.tanh(u), u
+
+
+def squash_log_prob(dist: DistParams, u: torch.Tensor) -> torch.Tensor:
+    """log-density of ``tanh(u)`` under the squashed Gaussian, summed over actions ``[..., 1]``.
+
+    Same formula as SB3: Gaussian log-prob of ``u`` minus ``log(1 - tanh(u)^2 + 1e-6)``.
+    """
+    var_term = ((u - dist.mean) / dist.log_std.exp()) ** 2
+    gauss = -0.5 * var_term - dist.log_std - 0.5 * math.log(2 * math.pi)
+    correction = torch.log(1 - torch.tanh(u) ** 2 + _SQUASH_EPS)
+    return (gauss - correction).sum(dim=-1, keepdim=True)
+
+
+def inverse_squash(action: torch.Tensor) -> torch.Tensor:
+    """``atanh`` with SB3's clamp (``TanhBijector.inverse``) for actions not sampled here."""
+    eps = torch.finfo(action.dtype).eps
+    return torch.atanh(action.clamp(min=-1.0 + eps, max=1.0 - eps))
+
+
+def mlp(sizes: Sequence[int], *, out_act: bool = False) -> nn.Sequential:
+    """ReLU MLP with torch's default Linear init (as SB3's ``create_mlp``)."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or out_act:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class MLPNetworks(nn.Module):
+    """Reference actor + K critics + target critics with SB3's SAC architecture.
+
+    Used for fingerprints, primitive validation and tests; the engines bring their own
+    implementations of :class:`Networks` with the same architecture.
+
+    Args:
+        obs_dim: State size S.
+        act_dim: Action size A.
+        hidden: Hidden layer sizes (ReLU).
+        n_critics: K.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256),
+                 n_critics: int = 2) -> None:
+        super().__init__()
+        self.latent = mlp([obs_dim, *hidden], out_act=True)
+        self.mu = nn.Linear(hidden[-1], act_dim)
+        self.log_std = nn.Linear(hidden[-1], act_dim)
+        self.critics = nn.ModuleList(mlp([obs_dim + act_dim, *hidden, 1]) for _ in range(n_critics))
+        self.targets = nn.ModuleList(mlp([obs_dim + act_dim, *hidden, 1]) for _ in range(n_critics))
+        self.targets.load_state_dict(self.critics.state_dict())
+        self.targets.requires_grad_(False)
+
+    def policy_parameters(self) -> list[nn.Parameter]:
+        """Parameters the policy loss trains."""
+        return [*self.latent.parameters(), *self.mu.parameters(), *self.log_std.parameters()]
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """Parameters the critic loss trains."""
+        return list(self.critics.parameters())
+
+    def policy(self, state: torch.Tensor) -> DistParams:
+        h = self.latent(state)
+        return DistParams(self.mu(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX))
+
+    def critic(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([state, action], dim=-1)
+        return torch.cat([q(x) for q in self.critics], dim=-1)
+
+    def target_critic(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([state, action], dim=-1)
+        return torch.cat([q(x) for q in self.targets], dim=-1)
