@@ -12,7 +12,7 @@ rendering is never used, and importing this module does no work.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -22,7 +22,6 @@ from gymnasium import spaces
 if TYPE_CHECKING:
     from dm_control.rl import control
     from dm_control.suite import base
-    from gymnasium.vector import SyncVectorEnv
 
 DOMAINS = ("cartpole", "walker")
 CARTPOLE_TASKS = ("swingup", "balance")
@@ -48,63 +47,75 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def cartpole_xml(pole_length: float) -> bytes:
-    """Cartpole XML with pole length ``L`` (RWRL ``pole_length``).
+def set_pole_length(root: Any, pole_length: float) -> None:
+    """RWRL ``pole_length``: the pole geom (class ``pole``) spans ``0 0 0 0 0 L``, mass ``L/10``.
 
-    The pole geom (default class ``pole``) becomes ``fromto="0 0 0 0 0 L"`` with mass ``L/10``
-    (constant density; ``L = 1`` gives the default ``fromto``, mass 0.1).
+    Constant density; ``L = 1`` rewrites the defaults (``fromto`` to z = 1, mass 0.1).
 
     Args:
+        root: lxml root of the cartpole XML, edited in place.
         pole_length: Pole length ``L`` in meters (default 1.0).
     """
-    from lxml import etree
-
-    xml, _ = _suite_module("cartpole").get_model_and_assets()
-    root = etree.fromstring(xml)
     pole = root.find("./default/default/geom")
     pole.set("fromto", f"0 0 0 0 0 {_num(pole_length)}")
     pole.set("mass", _num(pole_length / 10.0))
-    return etree.tostring(root, pretty_print=True)
 
 
-def walker_xml(thigh_length: float) -> bytes:
-    """Walker XML with thigh length ``L`` (RWRL ``thigh_length``; default 0.225).
+def set_thigh_length(root: Any, thigh_length: float) -> None:
+    """RWRL ``thigh_length``: thigh capsules at ``0 0 -L`` of size ``0.05 L``; legs at -(0.25+2L).
 
-    Both thigh capsules get ``pos="0 0 -L"`` and ``size="0.05 L"`` (half-length ``L``, hanging
-    from the hip) and both leg bodies ``pos="0 0 -(0.25 + 2L)"`` (the knee at the thigh's end:
-    the leg's knee joint sits 0.25 above its body origin). ``L = 0.225`` reproduces the default
-    XML exactly (thigh pos -0.225, leg pos -0.7).
+    ``L`` is the capsule's half-length, so the thigh hangs from the hip down to -2L, where the
+    leg's knee joint (0.25 above the leg body's origin) sits. ``L = 0.225`` reproduces the
+    default XML exactly (thigh pos -0.225, leg pos -0.7), as DESIGN.md's formula says.
 
     Args:
-        thigh_length: Half-length ``L`` of the thigh capsule in meters.
+        root: lxml root of the walker XML, edited in place.
+        thigh_length: Thigh half-length ``L`` in meters (default 0.225).
     """
-    from lxml import etree
-
-    xml, _ = _suite_module("walker").get_model_and_assets()
-    root = etree.fromstring(xml)
     for thigh in root.findall("./worldbody/body/body/geom"):
         thigh.set("pos", f"0 0 {_num(-thigh_length)}")
         thigh.set("size", f"0.05 {_num(thigh_length)}")
     for leg in root.findall("./worldbody/body/body/body"):
         leg.set("pos", f"0 0 {_num(-(0.25 + 2 * thigh_length))}")
-    return etree.tostring(root, pretty_print=True)
 
 
-def build_physics(domain: str, config: Mapping[str, float]) -> Any:
-    """The domain's ``Physics`` compiled from the edited XML and the suite's assets.
+def model_xml(domain: str, config: Mapping[str, float], *, skybox: bool = False) -> bytes:
+    """The domain's suite XML with the RWRL edit of ``config`` applied.
 
     Args:
         domain: ``"cartpole"`` (config ``{"pole_length": L}``) or ``"walker"``
             (config ``{"thigh_length": L}``).
         config: The perturbed parameter.
+        skybox: Keep the suite's 800x800 skybox texture. Only rendering uses it; dropping it
+            makes the model 0.3 MB instead of 12 MB and ~20x faster to compile (~4 ms). The
+            dynamics are unchanged (tested against the suite).
+    """
+    from lxml import etree
+
+    xml, _ = _suite_module(domain).get_model_and_assets()
+    root = etree.fromstring(xml)
+    if domain == "cartpole":
+        set_pole_length(root, config["pole_length"])
+    else:
+        set_thigh_length(root, config["thigh_length"])
+    if not skybox:
+        for include in root.findall("./include"):
+            if include.get("file", "").endswith("skybox.xml"):
+                root.remove(include)
+    return etree.tostring(root, pretty_print=True)
+
+
+def build_physics(domain: str, config: Mapping[str, float], *, skybox: bool = False) -> Any:
+    """The domain's own ``Physics`` built from :func:`model_xml` and the suite's assets.
+
+    Args:
+        domain: ``"cartpole"`` or ``"walker"``.
+        config: The perturbed parameter.
+        skybox: See :func:`model_xml`.
     """
     module = _suite_module(domain)
     _, assets = module.get_model_and_assets()
-    if domain == "cartpole":
-        xml = cartpole_xml(config["pole_length"])
-    else:
-        xml = walker_xml(config["thigh_length"])
-    return module.Physics.from_xml_string(xml, assets)
+    return module.Physics.from_xml_string(model_xml(domain, config, skybox=skybox), assets)
 
 
 def build_task(domain: str, task: str, seed: int | None = None) -> base.Task:
@@ -212,35 +223,3 @@ def make_dmc(
     if seed is not None:
         env.action_space.seed(seed)
     return env
-
-
-def make_dmc_vector(
-    domain: str,
-    configs: Sequence[Mapping[str, float]],
-    *,
-    task: str,
-    episode_length: int,
-) -> SyncVectorEnv:
-    """A ``SyncVectorEnv`` of dm_control envs, one per config (an ``EnvSpec.vector_factory``).
-
-    Each distinct config is compiled once (XML parse and model compile take ~0.1 s); sub-envs
-    with equal configs share the read-only ``MjModel`` and own their ``MjData``.
-
-    Args:
-        domain: ``"cartpole"`` or ``"walker"``.
-        configs: One config per sub-env.
-        task: Task variant.
-        episode_length: Steps per episode.
-    """
-    from gymnasium.vector import SyncVectorEnv
-
-    compiled: dict[tuple[tuple[str, float], ...], Any] = {}
-
-    def env_fn(config: Mapping[str, float]) -> DmcEnv:
-        key = tuple(sorted(config.items()))
-        if key not in compiled:
-            compiled[key] = build_physics(domain, config)
-        physics = compiled[key].copy(share_model=True)
-        return DmcEnv(build_control_env(physics, domain, task, None), episode_length=episode_length)
-
-    return SyncVectorEnv([lambda c=c: env_fn(c) for c in configs])

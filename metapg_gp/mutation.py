@@ -1,0 +1,75 @@
+"""Mutation of loss graphs (paper App. B, "Mutation"; DESIGN.md "The genome").
+
+50% node mutation, 50% edge mutation. Node mutation replaces 1, 2, 4, 8 or 16 operation nodes
+with probabilities 1/2, 1/4, 1/8, 1/16, 1/16 by random ops with type-valid arguments; edge
+mutation re-points one argument of one node (operation or output) to another earlier node of
+the same kind. A mutant must be consistent; the random choices are retried (bounded) and the
+parent is returned unchanged when no consistent mutant is found.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+
+from metapg_gp.graph import LossGraph, Node, random_node
+
+NODE_MUTATION_PROB = 0.5
+NODE_COUNTS = (1, 2, 4, 8, 16)
+NODE_COUNT_PROBS = (0.5, 0.25, 0.125, 0.0625, 0.0625)
+
+
+@dataclass(frozen=True)
+class MutationPlan:
+    """What a mutation does: ``kind`` is ``"node"`` or ``"edge"``; ``count`` nodes or 1 edge."""
+
+    kind: str
+    count: int
+
+
+def sample_plan(rng: random.Random) -> MutationPlan:
+    """Draw a mutation plan with the App. B probabilities."""
+    if rng.random() < NODE_MUTATION_PROB:
+        return MutationPlan("node", rng.choices(NODE_COUNTS, NODE_COUNT_PROBS)[0])
+    return MutationPlan("edge", 1)
+
+
+def _node_mutation(graph: LossGraph, rng: random.Random, count: int) -> LossGraph:
+    nodes = list(graph.nodes)
+    targets = sorted(rng.sample(list(graph.op_indices), min(count, len(graph.op_indices))))
+    for i in targets:
+        nodes[i] = random_node(nodes[:i], rng, language=graph.language)
+    return graph.replace(nodes)
+
+
+def _edge_mutation(graph: LossGraph, rng: random.Random) -> LossGraph | None:
+    slots = [(i, k) for i in range(graph.n_inputs, len(graph)) for k in range(len(graph.nodes[i].args))]
+    i, k = rng.choice(slots)
+    node = graph.nodes[i]
+    kind = graph.arg_kinds(i)[k]
+    last = min(i, graph.op_indices.stop)
+    pool = [j for j in range(last) if graph.kind(j) is kind and j != node.args[k]
+            and graph.shape_ok(j)]
+    if not pool:
+        return None
+    args = list(node.args)
+    args[k] = rng.choice(pool)
+    nodes = list(graph.nodes)
+    nodes[i] = Node(node.op, tuple(args))
+    return graph.replace(nodes)
+
+
+def mutate_with_plan(graph: LossGraph, rng: random.Random, plan: MutationPlan, *,
+                     max_tries: int = 100) -> LossGraph:
+    """Apply ``plan``; retry until the mutant is consistent, else return ``graph``."""
+    for _ in range(max_tries):
+        child = (_node_mutation(graph, rng, plan.count) if plan.kind == "node"
+                 else _edge_mutation(graph, rng))
+        if child is not None and child.is_consistent:
+            return child
+    return graph
+
+
+def mutate(graph: LossGraph, rng: random.Random, *, max_tries: int = 100) -> LossGraph:
+    """One App. B mutation of ``graph`` (a new graph; ``graph`` is not modified)."""
+    return mutate_with_plan(graph, rng, sample_plan(rng), max_tries=max_tries)
