@@ -15,6 +15,10 @@ from metapg_gp.envs.grid import episode_seed, evaluate_policy_grid
 from metapg_gp.envs.pendulum import VectorPendulum, make_pendulum
 from metapg_gp.envs.spec import EnvSpec
 
+# fmt: off
+_WALKER_GRID = (0.1, 0.125, 0.15, 0.175, 0.2, 0.225, 0.25, 0.3,
+                0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.7)
+# fmt: on
 _PENDULUM_GRID = (0.1, 0.2, 0.4, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0)
 
 ENV_SPECS: dict[str, EnvSpec] = {
@@ -49,12 +53,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         task="walk",
         tasks=WALKER_TASKS,
         train_config={"thigh_length": 0.225},
-        grids={
-            "thigh_length": (
-                0.1, 0.125, 0.15, 0.175, 0.2, 0.225, 0.25, 0.3,
-                0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.7,
-            )
-        },  # fmt: skip
+        grids={"thigh_length": _WALKER_GRID},
         return_range=(0.0, 1000.0),
         episode_length=1000,
         train_episodes=225,

@@ -135,7 +135,9 @@ def build_task(domain: str, task: str, seed: int | None = None) -> base.Task:
     return module.PlanarWalker(move_speed=WALKER_MOVE_SPEED[task], random=seed)
 
 
-def build_control_env(physics: Any, domain: str, task: str, seed: int | None) -> control.Environment:
+def build_control_env(
+    physics: Any, domain: str, task: str, seed: int | None
+) -> control.Environment:
     """``control.Environment`` with the suite's control timestep and no time limit.
 
     The episode length is enforced by :class:`DmcEnv` (truncation), so the env can be

@@ -1,8 +1,9 @@
 """Deterministic evaluation of N policies on a grid of env configs, in lockstep (Sec. 3.2).
 
-All (policy, config, episode) triples run as sub-envs of one vector env: a
-:class:`~metapg_gp.envs.pendulum.VectorPendulum` for pendulum, a ``SyncVectorEnv`` of
-dm_control envs otherwise. ``act`` is called once per time step with every observation.
+All (policy, config, episode) triples run as sub-envs of one vector env (or of a few, with
+``max_batch``): a :class:`~metapg_gp.envs.pendulum.VectorPendulum` for pendulum, a
+``SyncVectorEnv`` of dm_control envs otherwise. ``act`` is called once per time step with
+every observation of the batch.
 
 Seeding scheme: episode ``e`` of policy ``p`` starts from the reset seed
 ``episode_seed(seeds[p], e)``, whatever the config. So the result for (p, config, e) does not
@@ -15,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
+from gymnasium import spaces
 
 from metapg_gp.envs.spec import EnvSpec
 
@@ -95,9 +97,10 @@ def _rollout(
     """Runs one episode per sub-env (policy-major order); returns ``[n_policies, M]``."""
     envs = spec.make_vector(configs)
     try:
-        low = envs.single_action_space.low
-        high = envs.single_action_space.high
-        obs, _ = envs.reset(seed=seeds)
+        space = envs.single_action_space
+        assert isinstance(space, spaces.Box)
+        low, high = space.low, space.high
+        obs, _ = envs.reset(seed=seeds)  # type: ignore[arg-type]  # vector envs take a list
         total = np.zeros(len(configs))
         alive = np.ones(len(configs), dtype=bool)
         while alive.any():

@@ -1,10 +1,12 @@
 """Gym Pendulum with mass and length as parameters, and a numpy batch of them (paper App. C).
 
 :class:`VectorPendulum` steps M pendulums, each with its own mass and length, as one numpy
-computation. It reproduces gymnasium's ``Pendulum-v1`` bit for bit: the same float64 state,
-the same float32 arithmetic on float32 torques, the same clipping, reward, observation,
-``TimeLimit`` truncation and reset distribution (one ``np_random`` per sub-env, so sub-env
-seeded ``k`` starts where ``gym.make("Pendulum-v1").reset(seed=k)`` starts).
+computation that follows gymnasium's ``Pendulum-v1`` step for step: the same float64 state,
+the same float32 arithmetic on float32 torques, the same clipping, observation, ``TimeLimit``
+truncation and reset distribution (one ``np_random`` per sub-env, so sub-env seeded ``k``
+starts where ``gym.make("Pendulum-v1").reset(seed=k)`` starts). States and observations are
+bit-identical; rewards can differ by one float32 ulp of the torque cost (~1e-10), because
+gymnasium squares a float32 scalar with libm's ``powf`` where numpy arrays multiply exactly.
 """
 
 from __future__ import annotations
@@ -105,7 +107,9 @@ class VectorPendulum(VectorEnv):
         m = [float(x) for x in np.ravel(mass)]
         ls = [float(x) for x in np.ravel(length)]
         if len(m) != len(ls) or not m:
-            raise ValueError(f"mass and length need the same non-zero length, got {len(m)}, {len(ls)}")
+            raise ValueError(
+                f"mass and length need the same non-zero length, got {len(m)}, {len(ls)}"
+            )
         ref = PendulumEnv(g=g)
         self.num_envs = len(m)
         self.max_speed, self.max_torque, self.dt, self.g = ref.max_speed, ref.max_torque, ref.dt, g
@@ -116,11 +120,8 @@ class VectorPendulum(VectorEnv):
         self._torque_coef = np.array([3.0 / (mi * l**2) for mi, l in zip(m, ls, strict=True)])
         self.single_observation_space = ref.observation_space
         self.single_action_space = ref.action_space
-        self.observation_space = spaces.Box(
-            np.tile(ref.observation_space.low, (self.num_envs, 1)),
-            np.tile(ref.observation_space.high, (self.num_envs, 1)),
-            dtype=np.float32,
-        )
+        obs_high = np.tile(np.array([1.0, 1.0, self.max_speed], dtype=np.float32), (len(m), 1))
+        self.observation_space = spaces.Box(-obs_high, obs_high, dtype=np.float32)
         self.action_space = spaces.Box(
             -self.max_torque, self.max_torque, (self.num_envs, 1), dtype=np.float32
         )
@@ -207,7 +208,7 @@ class VectorPendulum(VectorEnv):
         self.elapsed += 1
         rewards = -costs
         truncations = self.elapsed >= self.max_episode_steps
-        done = self._needs_reset
+        done = self._needs_reset.copy()
         if done.any():
             self._reset_envs(np.flatnonzero(done), [None] * int(done.sum()))
             rewards = np.where(done, 0.0, rewards)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -92,7 +93,7 @@ class EnvSpec:
             return self.vector_factory(full, task=self.task, episode_length=self.episode_length)
         from gymnasium.vector import SyncVectorEnv
 
-        return SyncVectorEnv([lambda c=c: self.make(c) for c in full])
+        return SyncVectorEnv([partial(self.make, c) for c in full])
 
     def grid_configs(self) -> list[tuple[str, float, dict[str, float]]]:
         """The generalization set: ``(param, value, full config)`` per grid point (App. C)."""
