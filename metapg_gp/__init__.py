@@ -35,5 +35,7 @@ __all__ = sorted(_LAZY) + ["__version__"]
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         module = importlib.import_module(_LAZY[name])
-        return module if name in ("zoo", "formulas") and not hasattr(module, name) else getattr(module, name)
+        if name in ("zoo", "formulas"):
+            return module
+        return getattr(module, name)
     raise AttributeError(f"module 'metapg_gp' has no attribute {name!r}")

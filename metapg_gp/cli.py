@@ -48,6 +48,35 @@ def zoo_cmd() -> None:
         typer.echo(f"{name:<{width}}  {len(graph.active()):>2} active nodes  {DESCRIPTIONS[name]}")
 
 
+@app.command("show")
+@user_errors
+def show_cmd(
+    target: str = typer.Argument(..., help="A zoo name, a graph .json file, or a run directory."),
+    latex: bool = typer.Option(False, "--latex", help="Print the losses as LaTeX."),
+    diff: bool = typer.Option(False, "--diff", help="Show terms added/removed against SAC."),
+    as_json: bool = typer.Option(False, "--json", help="Print the graph JSON."),
+) -> None:
+    """Print both losses of a graph, simplified (or a run directory's Pareto front)."""
+    from pathlib import Path
+
+    if Path(target).is_dir():
+        from metapg_gp.report import show_run
+
+        typer.echo(show_run(Path(target)))
+        return
+    from metapg_gp import formulas as fm
+    from metapg_gp.zoo import get_loss
+
+    graph = get_loss(target)
+    if as_json:
+        typer.echo(graph.to_json(indent=2))
+        return
+    for line in fm.formulas(graph, latex=latex).values():
+        typer.echo(line)
+    if diff:
+        typer.echo(fm.format_diff(fm.diff(graph)))
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     app(args=list(sys.argv[1:] if argv is None else argv), prog_name="metapg")

@@ -266,16 +266,18 @@ class LossGraph:
 # --------------------------------------------------------------------- random nodes and graphs
 def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
                 language: str = "actor_critic", consistent: bool = True,
-                tries: int = 50) -> Node:
+                out_kind: type | None = None, tries: int = 50) -> Node:
     """A random operation node whose arguments point into ``prefix`` with valid kinds.
 
     With ``consistent``, arguments are drawn among shape-consistent nodes and the op's shape
-    rule must accept them (up to ``tries`` draws, then a safe unary op on a valid tensor).
+    rule must accept them (up to ``tries`` draws, then a safe fallback). ``out_kind`` limits
+    the ops to those producing that kind (node mutation keeps a node's kind, so every node
+    pointing at it stays type-valid).
     """
     nodes = list(prefix.nodes if isinstance(prefix, LossGraph) else prefix)
     pset = get_language(language)
     info = _PrefixInfo(nodes, pset)
-    ops = list(pset.ops.values())
+    ops = [op for op in pset.ops.values() if out_kind is None or op.out_kind is out_kind]
     for _ in range(tries):
         spec = rng.choice(ops)
         args = []
@@ -292,8 +294,10 @@ def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
             except ShapeError:
                 continue
             return Node(spec.name, tuple(args))
-    tensors = info.by_kind(Tensor, True)
-    return Node("abs", (rng.choice(tensors),))
+    if out_kind in (None, Tensor):
+        return Node("abs", (rng.choice(info.by_kind(Tensor, True)),))
+    spec = next(op for op in ops if all(info.by_kind(k, True) for k in op.in_kinds))
+    return Node(spec.name, tuple(info.by_kind(k, True)[0] for k in spec.in_kinds))
 
 
 class _PrefixInfo:

@@ -7,15 +7,18 @@ from collections.abc import Callable
 
 from metapg_gp.primitive_set import TypedPrimitiveSet
 
-LANGUAGES: dict[str, str] = {"actor_critic": "primitives.actor_critic:actor_critic_set"}
+LANGUAGES: dict[str, str] = {"actor_critic": "primitives.actor_critic:build_actor_critic_set"}
+_BUILT: dict[str, TypedPrimitiveSet] = {}
 
 
 def get_language(name: str) -> TypedPrimitiveSet:
-    """The primitive set registered under ``name`` (built on first use).
+    """The primitive set registered under ``name`` (built once, on first use).
 
     Raises:
         ValueError: unknown language.
     """
+    if name in _BUILT:
+        return _BUILT[name]
     try:
         target = LANGUAGES[name]
     except KeyError:
@@ -23,9 +26,15 @@ def get_language(name: str) -> TypedPrimitiveSet:
                          f"{', '.join(sorted(LANGUAGES))}") from None
     module, attr = target.split(":")
     factory: Callable[[], TypedPrimitiveSet] = getattr(importlib.import_module(module), attr)
-    return factory()
+    _BUILT[name] = factory()
+    return _BUILT[name]
 
 
 def register_language(name: str, target: str) -> None:
-    """Register ``"module:function"`` returning a primitive set under ``name``."""
+    """Register ``"module:function"`` (a function returning a primitive set) as ``name``.
+
+    The target is an import path rather than an object so that worker processes (process
+    pool, Ray) resolve the same language from a graph's ``language`` field.
+    """
     LANGUAGES[name] = target
+    _BUILT.pop(name, None)

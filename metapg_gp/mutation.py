@@ -38,12 +38,13 @@ def _node_mutation(graph: LossGraph, rng: random.Random, count: int) -> LossGrap
     nodes = list(graph.nodes)
     targets = sorted(rng.sample(list(graph.op_indices), min(count, len(graph.op_indices))))
     for i in targets:
-        nodes[i] = random_node(nodes[:i], rng, language=graph.language)
+        nodes[i] = random_node(nodes[:i], rng, language=graph.language, out_kind=graph.kind(i))
     return graph.replace(nodes)
 
 
 def _edge_mutation(graph: LossGraph, rng: random.Random) -> LossGraph | None:
-    slots = [(i, k) for i in range(graph.n_inputs, len(graph)) for k in range(len(graph.nodes[i].args))]
+    slots = [(i, k) for i in range(graph.n_inputs, len(graph))
+             for k in range(len(graph.nodes[i].args))]
     i, k = rng.choice(slots)
     node = graph.nodes[i]
     kind = graph.arg_kinds(i)[k]

@@ -23,7 +23,7 @@ POLICY = Symbol("pi")
 CRITIC = Symbol("Q")
 TARGET = Symbol("Q_targ")
 
-_STATE_INDEX = {s_t: "t", s_next: "t+1"}
+_STATE_INDEX = {s_t: "t", s_next: "t+1"}  # subscripts of ã
 
 
 def _state_tag(printer: Any, state: sympy.Basic) -> str:
@@ -49,7 +49,7 @@ class ATilde(Function):
 
     def _sympystr(self, printer: Any) -> str:
         tag = _STATE_INDEX.get(self.args[0])
-        return f"ã_{tag}" if tag else f"ã({printer._print(self.args[0])})"
+        return f"ã_{{{tag}}}" if tag else f"ã({printer._print(self.args[0])})"
 
     def _latex(self, printer: Any) -> str:
         tag = _STATE_INDEX.get(self.args[0])
@@ -126,7 +126,8 @@ def _std(x: np.ndarray, axis: Any) -> np.ndarray:
 
 MinI = _reducer("MinI", "min_i", r"\min_i", lambda x: np.min(x, axis=-1, keepdims=True))
 MaxI = _reducer("MaxI", "max_i", r"\max_i", lambda x: np.max(x, axis=-1, keepdims=True))
-MeanI = _reducer("MeanI", "mean_i", r"\operatorname{mean}_i", lambda x: np.mean(x, -1, keepdims=True))
+MeanI = _reducer("MeanI", "mean_i", r"\operatorname{mean}_i",
+                 lambda x: np.mean(x, -1, keepdims=True))
 SumI = _reducer("SumI", "sum_i", r"\sum_i", lambda x: np.sum(x, -1, keepdims=True))
 StdI = _reducer("StdI", "std_i", r"\operatorname{std}_i", lambda x: _std(x, -1))
 MeanAll = _reducer("MeanAll", "E", r"\mathbb{E}", lambda x: np.mean(x, (-2, -1), keepdims=True))

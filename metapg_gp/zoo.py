@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 from metapg_gp.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph, Node
 from metapg_gp.languages import get_language
+from metapg_gp.trees import canonical
 
 
 class GraphBuilder:
@@ -48,9 +49,10 @@ class GraphBuilder:
 
     def build(self, *outputs: int, name: str | None = None,
               max_size: int = DEFAULT_MAX_SIZE) -> LossGraph:
+        """The graph in canonical form (active nodes only, post-order; see ``trees``)."""
         outs = [Node(o, (a,)) for o, a in zip(self.pset.output_names, outputs, strict=True)]
-        return LossGraph([*self.nodes, *outs], max_size=max_size, language=self.language,
-                         name=name)
+        return canonical(LossGraph([*self.nodes, *outs], max_size=max_size,
+                                   language=self.language, name=name))
 
 
 class _Terms:

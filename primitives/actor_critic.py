@@ -127,11 +127,18 @@ def _inputs() -> list[InputSpec]:
     ]
 
 
-@functools.cache
 def actor_critic_set() -> TypedPrimitiveSet:
-    """Build (once) the paper's search language as a typed primitive set."""
+    """The paper's search language, shared (built once through the language registry)."""
+    from metapg_gp.languages import get_language
+
+    return get_language("actor_critic")
+
+
+def build_actor_critic_set() -> TypedPrimitiveSet:
+    """Build a fresh copy of the paper's search language (extend it to make your own)."""
     pset = TypedPrimitiveSet("metapg_actor_critic", _inputs(),
-                             [OutputSpec("policy_loss", "policy"), OutputSpec("critic_loss", "critic")])
+                             [OutputSpec("policy_loss", "policy"),
+                              OutputSpec("critic_loss", "critic")])
     # Networks and distributions.
     pset.add_op("dist", [PolicyNet, Tensor], Dist, lambda pi, s: pi(s), shape=_dist_shape,
                 sympy=lambda pi, s: sy.Pi(s))
@@ -144,7 +151,8 @@ def actor_critic_set() -> TypedPrimitiveSet:
     # Arithmetic.
     _elementwise(pset, "add2", 2, lambda x, y: x + y, lambda x, y: x + y)
     _elementwise(pset, "add3", 3, lambda x, y, z: x + y + z, lambda x, y, z: x + y + z)
-    _elementwise(pset, "add4", 4, lambda w, x, y, z: w + x + y + z, lambda w, x, y, z: w + x + y + z)
+    _elementwise(pset, "add4", 4, lambda w, x, y, z: w + x + y + z,
+                 lambda w, x, y, z: w + x + y + z)
     _elementwise(pset, "mul2", 2, lambda x, y: x * y, lambda x, y: x * y)
     _elementwise(pset, "mul3", 3, lambda x, y, z: x * y * z, lambda x, y, z: x * y * z)
     _elementwise(pset, "sub", 2, lambda x, y: x - y, lambda x, y: x - y)

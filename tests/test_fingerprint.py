@@ -1,0 +1,67 @@
+"""Gradient fingerprint (App. B "Hashing"): equal gradients share a hash, others do not."""
+
+from __future__ import annotations
+
+import random
+
+from metapg_gp.fingerprint import fingerprint
+from metapg_gp.graph import LossGraph, Node, pad
+from metapg_gp.zoo import ZOO, GraphBuilder, _Terms, sac
+
+
+def _sac_with(policy: str = "plain", gamma_first: bool = True) -> LossGraph:
+    """SAC written in a few equivalent or different ways."""
+    b = GraphBuilder()
+    t = _Terms(b)
+    pol = b.op("sub", t.lp, t.minq("critic", b.s, t.at))
+    if policy == "plus_zero_times":   # pol + 0 * r, with 0 built as (r - r)
+        pol = b.op("add2", pol, b.op("mul2", b.op("sub", b.r, b.r), t.qsa))
+    elif policy == "doubled":
+        pol = b.op("scale_2", pol)
+    elif policy == "no_signal":
+        pol = b.op("mul2", b.r, b.gamma)
+    elif policy == "overflow":
+        x = b.op("abs", b.r)
+        for _ in range(3):
+            x = b.op("exp", x)    # >= exp(e) ~ 15
+        for _ in range(7):
+            x = b.op("square", x)  # overflows to inf
+        pol = b.op("mul2", t.lp, x)
+    v = b.op("sub", t.minq("target_critic", b.s_next, t.an), t.lpn)
+    gv = b.op("mul2", b.gamma, v) if gamma_first else b.op("mul2", v, b.gamma)
+    y = b.op("add2", b.r, gv)
+    return b.build(pol, b.op("sqdiff", y, t.qsa))
+
+
+def test_inactive_nodes_do_not_change_the_fingerprint() -> None:
+    base = fingerprint(sac())
+    assert base.valid and base.digest
+    for seed in range(5):
+        assert fingerprint(pad(sac(), random.Random(seed), 60)).digest == base.digest
+
+
+def test_identities_share_a_fingerprint() -> None:
+    base = fingerprint(sac()).digest
+    assert fingerprint(_sac_with(gamma_first=False)).digest == base        # a*b vs b*a
+    assert fingerprint(_sac_with(policy="plus_zero_times")).digest == base  # x + 0*y
+
+
+def test_different_gradients_differ() -> None:
+    digests = {name: fingerprint(f()).digest for name, f in ZOO.items()}
+    assert len(set(digests.values())) == len(digests)
+    assert fingerprint(_sac_with(policy="doubled")).digest != digests["sac"]
+
+
+def test_invalid_graphs_are_flagged_with_a_reason() -> None:
+    fp = fingerprint(_sac_with(policy="no_signal"))
+    assert not fp.valid and fp.reason.startswith("no learning signal")
+    fp = fingerprint(_sac_with(policy="overflow"))
+    assert not fp.valid and fp.reason.startswith("non-finite gradient")
+    nodes = list(sac().nodes)
+    bad = LossGraph([*nodes[:-1], Node("critic_loss", (3,))])  # critic loss = mean(s)
+    fp = fingerprint(bad)
+    assert not fp.valid and "critic" in fp.reason
+
+
+def test_fingerprint_is_deterministic_across_calls() -> None:
+    assert fingerprint(ZOO["walker_gen"]()) == fingerprint(ZOO["walker_gen"]())

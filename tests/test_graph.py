@@ -1,0 +1,176 @@
+"""LossGraph: random graphs, consistency, JSON and tree round trips, padding, mutation."""
+
+from __future__ import annotations
+
+import collections
+import random
+
+import pytest
+import torch
+
+from metapg_gp.compile import compile_graph
+from metapg_gp.fingerprint import fingerprint
+from metapg_gp.graph import GraphError, LossGraph, Node, pad, random_graph
+from metapg_gp.kinds import DUMMY_SIZES, concrete
+from metapg_gp.mutation import NODE_COUNT_PROBS, NODE_COUNTS, mutate, mutate_with_plan, sample_plan
+from metapg_gp.nets import LossInputs, MLPNetworks
+from metapg_gp.trees import canonical, from_trees, to_trees
+from metapg_gp.zoo import ZOO, sac
+
+
+def _batch() -> tuple[MLPNetworks, LossInputs]:
+    torch.manual_seed(0)
+    B, S, A, K = (DUMMY_SIZES[d] for d in "BSAK")
+    nets = MLPNetworks(S, A, (16,), K)
+    done = (torch.rand(B, 1) < 0.2).float()
+    batch = LossInputs(torch.randn(B, S), torch.rand(B, A) * 2 - 1, torch.randn(B, 1),
+                       torch.randn(B, S), 0.99 * (1 - done))
+    return nets, batch
+
+
+def test_thousand_random_graphs() -> None:
+    """Consistent graphs compile and give finite losses (or a flag); the rest are rejected."""
+    rng = random.Random(1234)
+    nets, batch = _batch()
+    B, A = DUMMY_SIZES["B"], DUMMY_SIZES["A"]
+    counts = collections.Counter()
+    for k in range(1000):
+        g = random_graph(rng, size=rng.randint(12, 60), consistent=k % 2 == 0)
+        if not g.is_consistent:
+            counts["inconsistent"] += 1
+            with pytest.raises(GraphError, match="inconsistent"):
+                compile_graph(g)
+            assert not fingerprint(g).valid
+            continue
+        compiled = compile_graph(g)
+        noise = compiled.noise((), B, A, generator=torch.Generator().manual_seed(k))
+        for out, idx in g.output_indices.items():
+            arg = g.nodes[idx].args[0]
+            value = compiled.values(out, nets, batch, noise)[arg]
+            assert tuple(value.shape) == concrete(g.shapes[arg])
+        losses = compiled(nets, batch, noise)
+        fp = fingerprint(g)
+        if all(torch.isfinite(x) for x in losses):
+            counts["finite"] += 1
+        else:
+            assert not fp.valid, "non-finite losses must be flagged"
+            counts["flagged"] += 1
+        counts["valid" if fp.valid else "invalid"] += 1
+    assert counts["inconsistent"] > 50 and counts["finite"] > 400 and counts["invalid"] > 400
+
+
+def test_json_round_trip_zoo_and_random() -> None:
+    rng = random.Random(5)
+    graphs = [f() for f in ZOO.values()] + [random_graph(rng) for _ in range(100)]
+    for g in graphs:
+        back = LossGraph.from_json(g.to_json())
+        assert back == g and back.max_size == g.max_size and back.name == g.name
+
+
+def test_tree_round_trip(zoo_name: str) -> None:
+    g = ZOO[zoo_name]()
+    assert from_trees(to_trees(g), max_size=g.max_size, name=g.name) == g
+
+
+def test_tree_round_trip_random_graphs_is_canonical() -> None:
+    rng = random.Random(9)
+    nets, batch = _batch()
+    for _ in range(100):
+        g = random_graph(rng)
+        c = canonical(g)
+        assert from_trees(to_trees(c)) == c
+        assert {str(t) for t in to_trees(c).values()} == {str(t) for t in to_trees(g).values()}
+        if not any(g.nodes[i].op == "sample" for i in g.active()):
+            # Without sample nodes hash-consing cannot change noise sharing: same losses.
+            lg, lc = compile_graph(g)(nets, batch, None), compile_graph(c)(nets, batch, None)
+            for x, y in zip(lg, lc):
+                torch.testing.assert_close(x, y, equal_nan=True)
+
+
+def test_padding_keeps_losses_and_fills_to_size() -> None:
+    g = sac()
+    p = pad(g, random.Random(0), 60)
+    assert len(p) == 60 and p.is_consistent
+    assert canonical(p) == g
+    assert fingerprint(p).digest == fingerprint(g).digest
+    assert pad(g, random.Random(1), 60) != p  # different padding for different draws
+
+
+def test_malformed_graphs_raise_one_line_errors() -> None:
+    good = sac().to_dict()
+    cases = [
+        ({"nodes": "x"}, "'nodes' list"),
+        ({**good, "nodes": good["nodes"][:3]}, "at least"),
+        ({**good, "nodes": [*good["nodes"][:8], {"op": "nope", "args": []}, *good["nodes"][8:]]},
+         "unknown op"),
+        ({**good, "nodes": [*good["nodes"][:8], {"op": "sin", "args": [99]},
+                            *good["nodes"][8:]]}, "earlier"),
+        ({**good, "nodes": [*good["nodes"][:8], {"op": "sin", "args": [0]}, *good["nodes"][8:]]},
+         "expected Tensor"),
+    ]
+    for data, message in cases:
+        with pytest.raises(GraphError, match=message) as info:
+            LossGraph.from_dict(data)
+        assert "\n" not in str(info.value)
+    with pytest.raises(GraphError, match="malformed graph JSON"):
+        LossGraph.from_json("{not json")
+    too_big = pad(sac(), random.Random(0), 60)
+    with pytest.raises(GraphError, match="max_size"):
+        LossGraph(too_big.nodes, max_size=40)
+
+
+def test_inconsistent_shapes_are_reported() -> None:
+    nodes = list(sac().nodes)
+    # critic_loss := s + a  ([B,S] with [B,A] cannot broadcast)
+    bad = LossGraph([*nodes[:-2], Node("add2", (3, 5)), nodes[-2],
+                     Node("critic_loss", (len(nodes) - 2,))])
+    assert not bad.is_consistent and "cannot broadcast" in bad.errors()[0]
+
+
+def test_mutation_plan_distribution() -> None:
+    rng = random.Random(2022)
+    n = 40_000
+    plans = [sample_plan(rng) for _ in range(n)]
+    node = [p for p in plans if p.kind == "node"]
+    assert abs(len(node) / n - 0.5) < 0.01
+    counts = collections.Counter(p.count for p in node)
+    for c, prob in zip(NODE_COUNTS, NODE_COUNT_PROBS):
+        assert abs(counts[c] / len(node) - prob) < 0.012, (c, counts[c] / len(node))
+    assert all(p.count == 1 for p in plans if p.kind == "edge")
+
+
+def test_mutants_are_consistent_and_change_what_the_plan_says() -> None:
+    rng = random.Random(7)
+    parent = pad(sac(), rng, 60)
+    changed = 0
+    for _ in range(300):
+        plan = sample_plan(rng)
+        child = mutate_with_plan(parent, rng, plan)
+        assert child.is_consistent and len(child) == len(parent)
+        diff = [i for i, (a, b) in enumerate(zip(parent.nodes, child.nodes)) if a != b]
+        if child == parent:
+            continue
+        changed += 1
+        if plan.kind == "edge":
+            assert len(diff) == 1 and parent.nodes[diff[0]].op == child.nodes[diff[0]].op
+        else:
+            assert len(diff) <= plan.count
+            assert all(i in parent.op_indices for i in diff)
+    assert changed > 250
+    digests = {fingerprint(mutate(parent, rng)).digest for _ in range(100)} - {None}
+    assert len(digests) > 5  # mutants of SAC are mostly trainable, and differ
+    assert mutate(parent, random.Random(0)) == mutate(parent, random.Random(0))  # seeded
+
+
+def test_exponential_trees_are_refused() -> None:
+    from metapg_gp.trees import to_trees
+    from metapg_gp.zoo import GraphBuilder
+
+    b = GraphBuilder()
+    x = b.r
+    for _ in range(30):
+        x = b.op("add2", x, x)  # a 2^30-leaf tree as a 30-node DAG
+    nodes = [*b.nodes, Node("policy_loss", (x,)), Node("critic_loss", (x,))]
+    g = LossGraph(nodes)
+    with pytest.raises(GraphError, match="more than"):
+        to_trees(g)
