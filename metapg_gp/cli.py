@@ -77,6 +77,173 @@ def show_cmd(
         typer.echo(fm.format_diff(fm.diff(graph)))
 
 
+# ---------------------------------------------------------------------------- evolution
+_BACKEND_HELP = "Where evaluations run: serial, process (local pool) or ray."
+_WORKERS_HELP = "Worker processes (process) or local Ray CPUs (default: all CPUs)."
+_ADDRESS_HELP = "Address of a Ray cluster to join (with --backend ray)."
+
+
+def _run_evolution(evo: Any, store: Any, quiet: bool) -> None:
+    from metapg_gp.report import show_run
+
+    try:
+        evo.run()
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted; continue with: metapg resume {store.run_dir}", err=True)
+        raise typer.Exit(130) from None
+    if not quiet:
+        typer.echo(show_run(store.run_dir))
+
+
+@app.command("evolve")
+@user_errors
+def evolve_cmd(
+    preset: str = typer.Option("pendulum-quick", "--preset", help="See 'metapg presets'."),
+    run_dir: str = typer.Option(None, "--run-dir", help="Default: runs/PRESET-seedN."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the evolution (same seed, same run)."),
+    backend: str = typer.Option("process", "--backend", help=_BACKEND_HELP),
+    workers: int = typer.Option(None, "--workers", help=_WORKERS_HELP),
+    address: str = typer.Option(None, "--address", help=_ADDRESS_HELP),
+    generations: int = typer.Option(None, "--generations", help="Override the preset."),
+    population: int = typer.Option(None, "--population", help="Override the preset."),
+    max_evaluations: int = typer.Option(None, "--max-evaluations", help="Evaluation budget."),
+    seeds: int = typer.Option(None, "--seeds", help="Seeds per phase (train/valid/test)."),
+    cache_from: list[str] = typer.Option(  # noqa: B008
+        None, "--cache-from", help="Reuse evaluations of another run directory."),
+    evaluator: str = typer.Option("metapg_gp.evaluate:evaluate", "--evaluator", hidden=True),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar and no summary."),
+) -> None:
+    """Meta-train: evolve losses from SAC with NSGA-II (paper Algorithm 1)."""
+    from metapg_gp.backends import load_evaluator, make_backend
+    from metapg_gp.envs import get_env_spec
+    from metapg_gp.evolve import Evolution
+    from metapg_gp.presets import get_preset
+    from metapg_gp.report import Exports, ProgressBar
+    from metapg_gp.store import RunStore
+
+    config = get_preset(preset).config(
+        seed=seed, generations=generations, population=population, seeds=seeds,
+        max_evaluations=max_evaluations, evaluator=evaluator,
+        cache_from=tuple(cache_from or ()))
+    get_env_spec(config.env)
+    load_evaluator(config.evaluator)
+    for d in config.cache_from:
+        RunStore.open(d).close()
+    be = make_backend(backend, workers=workers, address=address)
+    store = RunStore.create(run_dir or f"runs/{preset}-seed{seed}", config.to_dict())
+    callbacks = [Exports()] + ([] if quiet else [ProgressBar()])
+    with store, be:
+        _run_evolution(Evolution(config, store=store, backend=be, callbacks=callbacks), store,
+                       quiet)
+
+
+@app.command("resume")
+@user_errors
+def resume_cmd(
+    run_dir: str = typer.Argument(..., help="Run directory of an interrupted run."),
+    backend: str = typer.Option("process", "--backend", help=_BACKEND_HELP),
+    workers: int = typer.Option(None, "--workers", help=_WORKERS_HELP),
+    address: str = typer.Option(None, "--address", help=_ADDRESS_HELP),
+    generations: int = typer.Option(None, "--generations", help="New total of generations."),
+    max_evaluations: int = typer.Option(None, "--max-evaluations", help="New evaluation budget."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar and no summary."),
+) -> None:
+    """Continue a run after its last finished generation (finished evaluations are reused)."""
+    from metapg_gp.backends import load_evaluator, make_backend
+    from metapg_gp.evolve import Evolution
+    from metapg_gp.report import Exports, ProgressBar
+    from metapg_gp.store import RunStore
+
+    changes = {k: v for k, v in (("generations", generations),
+                                 ("max_evaluations", max_evaluations)) if v is not None}
+    be = make_backend(backend, workers=workers, address=address)
+    store = RunStore.open(run_dir)
+    with store, be:
+        evo = Evolution.resume(store, backend=be, callbacks=[Exports()] +
+                               ([] if quiet else [ProgressBar()]), **changes)
+        load_evaluator(evo.config.evaluator)
+        _run_evolution(evo, store, quiet)
+
+
+@app.command("validate")
+@user_errors
+def validate_cmd(
+    run_dir: str = typer.Argument(..., help="Run directory."),
+    seeds: int = typer.Option(None, "--seeds", help="Number of validation seeds (1000, ...)."),
+    top: int = typer.Option(None, "--top", help="Validate the K best of the final population."),
+    everyone: bool = typer.Option(False, "--all", help="Validate the final population and front."),
+    backend: str = typer.Option("process", "--backend", help=_BACKEND_HELP),
+    workers: int = typer.Option(None, "--workers", help=_WORKERS_HELP),
+    address: str = typer.Option(None, "--address", help=_ADDRESS_HELP),
+) -> None:
+    """Meta-validate: re-evaluate front members with new seeds (paper Sec. 4)."""
+    from metapg_gp.backends import make_backend
+    from metapg_gp.phases import validate
+    from metapg_gp.report import show_run
+
+    with make_backend(backend, workers=workers, address=address) as be:
+        entry = validate(run_dir, seeds=seeds, top=top, everyone=everyone, backend=be)
+    typer.echo(f"validated {len(entry['members'])} members ({entry['selection']}) "
+               f"with seeds {entry['seeds']}")
+    typer.echo(show_run(run_dir))
+
+
+@app.command("test")
+@user_errors
+def meta_test_cmd(
+    run_dir: str = typer.Argument(..., help="Run directory."),
+    env: str = typer.Option(..., "--env", help="Env to meta-test on."),
+    member: str = typer.Option("best-generalizer", "--member",
+                               help="best-performer, best-generalizer or a front index."),
+    seeds: int = typer.Option(None, "--seeds", help="Number of test seeds (2000, 2001, ...)."),
+    backend: str = typer.Option("process", "--backend", help=_BACKEND_HELP),
+    workers: int = typer.Option(None, "--workers", help=_WORKERS_HELP),
+    address: str = typer.Option(None, "--address", help=_ADDRESS_HELP),
+) -> None:
+    """Meta-test a front member and SAC on another env with a third seed set (Sec. 4)."""
+    from metapg_gp.backends import make_backend
+    from metapg_gp.phases import meta_test
+
+    with make_backend(backend, workers=workers, address=address) as be:
+        out = meta_test(run_dir, env, member=member, seeds=seeds, backend=be)
+    for label, rec in ((f"member {out['member']} ({member})", out["record"]),
+                       ("warm start", out["reference"])):
+        scores = "  ".join(f"{k} {v:.3f}" for k, v in sorted(rec.scores.items())
+                           if isinstance(v, float))
+        typer.echo(f"{label} on {env}, seeds {out['seeds']}: {rec.status.value}  {scores}"
+                   + (f"  ({rec.error})" if rec.error else ""))
+
+
+@app.command("merge")
+@user_errors
+def merge_cmd(
+    run_dirs: list[str] = typer.Argument(..., help="Run directories of repeats."),  # noqa: B008
+    out: str = typer.Option(..., "--out", help="New run directory for the merged run."),
+) -> None:
+    """Merge repeats into one population and one front (paper Sec. 4)."""
+    from metapg_gp.phases import merge
+
+    typer.echo(f"merged {len(run_dirs)} runs into {merge(run_dirs, out)}")
+
+
+@app.command("plot")
+@user_errors
+def plot_cmd(run_dir: str = typer.Argument(..., help="Run directory.")) -> None:
+    """Write population.png (scores, front, SAC) and perturbation.png into the run directory."""
+    from metapg_gp.report import plot_run
+
+    for line in plot_run(run_dir):
+        typer.echo(line)
+
+
+@app.command("presets")
+@user_errors
+def presets_cmd() -> None:
+    """List the run presets with their sizes and budgets."""
+    from metapg_gp.presets import describe_presets
+
+    typer.echo(describe_presets())
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     app(args=list(sys.argv[1:] if argv is None else argv), prog_name="metapg")

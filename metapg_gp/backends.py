@@ -1,0 +1,306 @@
+"""Where evaluations run: ``toolbox.map``-compatible serial, process and Ray backends.
+
+DESIGN.md "Evaluation backends". An evaluation is a pure function of an :class:`EvalTask`
+(graph JSON, env, seeds, budget, evaluator import path), so a task re-run after a worker
+dies gives the same record (paper Sec. 3.3: individuals are evaluated in parallel). Every
+backend's ``map(fn, items, *, on_result=None, on_error=None)`` returns results in input
+order and calls ``on_result(index, result)`` as each one finishes, so the driver can commit
+every finished evaluation at once. Nothing starts at import: pools and Ray start on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from functools import cache, partial
+from typing import Any, Protocol, TypeVar
+
+from metapg_gp.records import EvalResult, Status
+
+DEFAULT_EVALUATOR = "metapg_gp.evaluate:evaluate"
+SURROGATE_EVALUATOR = "metapg_gp.surrogate:evaluate"
+BACKENDS = ("serial", "process", "ray")
+
+T = TypeVar("T")
+R = TypeVar("R")
+B = TypeVar("B", bound="_Base")
+OnResult = Callable[[int, Any], None]
+OnError = Callable[[Any, BaseException], Any]
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalTask:
+    """One evaluation request; plain data, safe to pickle and to retry.
+
+    Args:
+        graph_json: The graph (``LossGraph.to_json()``).
+        env: Env name (paper App. C).
+        seeds: Training seeds (S_train, S_valid or S_test, paper Sec. 4).
+        budget: Budget name understood by the evaluator ("quick", "paper").
+        evaluator: Import path ``"module:function"`` of an ``evaluate``-compatible function.
+        options: Keyword arguments for the evaluator (kappa, hurdle, device).
+    """
+
+    graph_json: str
+    env: str
+    seeds: tuple[int, ...]
+    budget: str
+    evaluator: str = DEFAULT_EVALUATOR
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@cache
+def load_evaluator(path: str) -> Callable[..., EvalResult]:
+    """The function named by ``"module:function"``.
+
+    Raises:
+        ValueError: one line when the path is malformed or cannot be imported.
+    """
+    module, _, name = path.partition(":")
+    if not module or not name:
+        raise ValueError(f"evaluator {path!r} must look like 'module:function'")
+    try:
+        fn = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"evaluator {path!r} cannot be loaded: {exc}") from None
+    if not callable(fn):
+        raise ValueError(f"evaluator {path!r} is not callable")
+    return fn
+
+
+def run_task(task: EvalTask) -> EvalResult:
+    """Run one evaluation; never raises (errors become an ``error`` record)."""
+    from metapg_gp.graph import LossGraph
+
+    start = time.perf_counter()
+    try:
+        graph = LossGraph.from_json(task.graph_json)
+        record = load_evaluator(task.evaluator)(graph, task.env, list(task.seeds), task.budget,
+                                                **task.options)
+        if not isinstance(record, EvalResult):
+            raise TypeError(f"evaluator {task.evaluator} returned {type(record).__name__}, "
+                            "expected EvalResult")
+    except Exception as exc:  # a pure function of the task: report, never crash the run
+        return EvalResult.failure(Status.ERROR, f"{type(exc).__name__}: {exc}", env=task.env,
+                                  seeds=list(task.seeds), budget=task.budget,
+                                  wall_time=time.perf_counter() - start,
+                                  extra={"traceback": traceback.format_exc(limit=8)})
+    if not record.wall_time:
+        record.wall_time = time.perf_counter() - start
+    return record
+
+
+def limit_threads() -> None:
+    """Worker initializer: one torch thread per worker (DESIGN.md performance notes)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+    except ImportError:  # a generic backend can run work that needs no torch
+        return
+    torch.set_num_threads(1)
+
+
+class Backend(Protocol):
+    """What the evolution needs from a backend (``toolbox.map`` plus a close)."""
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *, on_result: OnResult | None = None,
+            on_error: OnError | None = None) -> list[R]: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Backend: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+
+def _settle(i: int, get: Callable[[], R], item: Any, results: dict[int, R],
+            on_result: OnResult | None, on_error: OnError | None) -> None:
+    """Store result ``i`` (or ``on_error``'s stand-in when ``get`` raises) and report it."""
+    try:
+        r = get()
+    except BrokenProcessPool:
+        raise  # the pool is gone: the process backend resubmits
+    except Exception as exc:
+        if on_error is None:
+            raise
+        r = on_error(item, exc)
+    results[i] = r
+    if on_result is not None:
+        on_result(i, r)
+
+
+class _Base:
+    """Context-manager plumbing shared by the backends."""
+
+    def close(self) -> None:
+        """Release workers (no-op when none were started)."""
+
+    def __enter__(self: B) -> B:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SerialBackend(_Base):
+    """Runs every task in the driver process, in order (deterministic; used by tests)."""
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *, on_result: OnResult | None = None,
+            on_error: OnError | None = None) -> list[R]:
+        results: dict[int, R] = {}
+        for i, item in enumerate(items):
+            _settle(i, partial(fn, item), item, results, on_result, on_error)
+        return list(results.values())
+
+
+class ProcessBackend(_Base):
+    """A local pool of spawned worker processes, one torch thread each.
+
+    Args:
+        workers: Number of processes (default: the number of CPUs).
+        max_retries: Times a batch is resubmitted after a worker process dies.
+    """
+
+    def __init__(self, workers: int | None = None, *, max_retries: int = 2) -> None:
+        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.max_retries = max_retries
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            import multiprocessing
+
+            # spawn: forking a driver that already runs torch threads is unsafe
+            self._pool = ProcessPoolExecutor(self.workers, initializer=limit_threads,
+                                             mp_context=multiprocessing.get_context("spawn"))
+        return self._pool
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *, on_result: OnResult | None = None,
+            on_error: OnError | None = None) -> list[R]:
+        items = list(items)
+        results: dict[int, R] = {}
+        todo = list(range(len(items)))
+        for attempt in range(self.max_retries + 1):
+            pool = self._executor()
+            futures: dict[Future[R], int] = {pool.submit(fn, items[i]): i for i in todo}
+            try:
+                _drain(futures, results, items, on_result, on_error)
+                break
+            except BrokenProcessPool as exc:
+                self._pool = None  # a worker died: a fresh pool re-runs what did not finish
+                todo = [i for i in todo if i not in results]
+                if attempt == self.max_retries:
+                    if on_error is None:
+                        raise
+                    for i in todo:
+                        results[i] = on_error(items[i], exc)
+                        if on_result is not None:
+                            on_result(i, results[i])
+        return [results[i] for i in range(len(items))]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+
+def _drain(futures: dict[Future[R], int], results: dict[int, R], items: Sequence[Any],
+           on_result: OnResult | None, on_error: OnError | None) -> None:
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in sorted(done, key=futures.__getitem__):
+            i = futures[fut]
+            _settle(i, fut.result, items[i], results, on_result, on_error)
+
+
+def _ray_call(fn: Callable[[T], R], item: T) -> R:
+    limit_threads()
+    return fn(item)
+
+
+class RayBackend(_Base):
+    """Ray tasks with retries: a task whose worker dies is re-run (``max_retries``).
+
+    Args:
+        workers: CPUs of the local cluster started when ``address`` is None.
+        address: Address of an existing cluster to join (``"auto"``, ``"ray://host:10001"``).
+        max_retries: Ray task retries after a worker process dies.
+    """
+
+    def __init__(self, workers: int | None = None, *, address: str | None = None,
+                 max_retries: int = 3) -> None:
+        self.workers = workers
+        self.address = address
+        self.max_retries = max_retries
+        self._started = False
+        self._remote: Any = None
+
+    def _ray(self) -> Any:
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("the ray backend needs the 'ray' extra: pip install "
+                             "'metapg-gp[ray]'") from None
+        if not ray.is_initialized():
+            kw: dict[str, Any] = {"address": self.address, "include_dashboard": False,
+                                  "log_to_driver": False}
+            if self.address is None:
+                kw["num_cpus"] = self.workers or os.cpu_count()
+            ray.init(**kw)
+            self._started = True
+        if self._remote is None:
+            self._remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_ray_call)
+        return ray
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *, on_result: OnResult | None = None,
+            on_error: OnError | None = None) -> list[R]:
+        ray = self._ray()
+        items = list(items)
+        refs = [self._remote.remote(fn, item) for item in items]
+        index = {ref: i for i, ref in enumerate(refs)}
+        results: dict[int, R] = {}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:  # ray.get raises once retries are exhausted
+                i = index[ref]
+                _settle(i, partial(ray.get, ref), items[i], results, on_result, on_error)
+        return [results[i] for i in range(len(items))]
+
+    def close(self) -> None:
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
+        self._remote = None
+
+
+def make_backend(name: str, *, workers: int | None = None,
+                 address: str | None = None) -> Backend:
+    """A backend by name (``--backend``).
+
+    Args:
+        name: ``serial``, ``process`` or ``ray``.
+        workers: Worker processes (process) or local-cluster CPUs (ray).
+        address: Ray cluster address; only with ``ray``.
+
+    Raises:
+        ValueError: one line for an unknown name or an address without ray.
+    """
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; expected one of: {', '.join(BACKENDS)}")
+    if address is not None and name != "ray":
+        raise ValueError(f"--address joins a Ray cluster; it needs --backend ray, not {name!r}")
+    if name == "serial":
+        return SerialBackend()
+    if name == "process":
+        return ProcessBackend(workers)
+    return RayBackend(workers, address=address)

@@ -1,0 +1,109 @@
+"""Named run settings (one table): a quick Pendulum smoke run and the paper's sizes.
+
+Paper Sec. 4 "Meta-training details": population 1,000, graphs of at most 60 nodes, 10 seeds
+per phase, ~100K evaluated graphs per experiment on RWRL/Gym (Brax: population 100, 80 nodes,
+4 seeds). ``pendulum-quick`` is sized to finish within 10 minutes on 2 cores with the "quick"
+training budget and still show a front; the "quick" budget itself is defined by
+:mod:`metapg_gp.evaluate`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from metapg_gp.evolve import EvolutionConfig
+
+
+@dataclass(frozen=True, kw_only=True)
+class Preset:
+    """One row of :data:`PRESETS`.
+
+    Args:
+        name: ``metapg evolve --preset`` name.
+        env: Training env (paper App. C).
+        population: Population size.
+        generations: Generations after generation 0 (None: until ``max_evaluations``).
+        max_evaluations: Evaluation budget (paper: ~100K graphs per experiment).
+        seeds: Seeds per phase (S_train, S_valid, S_test each this size).
+        budget: Training budget name ("quick" or "paper").
+        max_size: Maximum graph size.
+        description: One line for ``metapg presets``.
+    """
+
+    name: str
+    env: str
+    population: int
+    generations: int | None
+    max_evaluations: int | None
+    seeds: int
+    budget: str
+    max_size: int = 60
+    description: str = ""
+
+    def config(self, **overrides: Any) -> EvolutionConfig:
+        """The run config of this preset with ``overrides`` (None values are ignored)."""
+        n = overrides.pop("seeds", None) or self.seeds
+        base: dict[str, Any] = {"env": self.env, "population": self.population,
+                                "generations": self.generations,
+                                "max_evaluations": self.max_evaluations, "budget": self.budget,
+                                "max_size": self.max_size, "preset": self.name,
+                                **EvolutionConfig.seed_sets(n)}
+        base.update({k: v for k, v in overrides.items() if v is not None})
+        return EvolutionConfig(**base)
+
+
+def _paper(env: str, label: str) -> Preset:
+    return Preset(name=f"{env}-paper", env=env, population=1000, generations=None,
+                  max_evaluations=100_000, seeds=10, budget="paper",
+                  description=f"paper scale on {label} (Sec. 4): population 1000, "
+                              "~100K evaluations, 10 seeds")
+
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (
+    Preset(name="pendulum-quick", env="pendulum", population=8, generations=3,
+           max_evaluations=None, seeds=2, budget="quick",
+           description="smoke run: a small front on Gym Pendulum in < 10 min on 2 cores"),
+    _paper("pendulum", "Gym Pendulum"),
+    _paper("cartpole", "RWRL Cartpole"),
+    _paper("walker", "RWRL Walker"),
+)}
+DEFAULT_PRESET = "pendulum-quick"
+
+
+def get_preset(name: str) -> Preset:
+    """A preset by name.
+
+    Raises:
+        ValueError: one line naming the bad name and the known ones.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def describe_presets() -> str:
+    """The ``metapg presets`` table: sizes and budgets of every preset."""
+    head = ("name", "env", "population", "generations", "max evals", "seeds", "budget")
+    rows = [(p.name, p.env, str(p.population), str(p.generations or "-"),
+             str(p.max_evaluations or "-"), str(p.seeds), p.budget) for p in PRESETS.values()]
+    widths = [max(len(r[i]) for r in (head, *rows)) for i in range(len(head))]
+    lines = ["  ".join(x.ljust(w) for x, w in zip(head, widths)).rstrip()]
+    for p, r in zip(PRESETS.values(), rows):
+        lines.append("  ".join(x.ljust(w) for x, w in zip(r, widths)).rstrip())
+        lines.append(f"    {p.description}")
+        budget = budget_description(p.budget, p.env)
+        if budget:
+            lines.append(f"    {budget}")
+    return "\n".join(lines)
+
+
+def budget_description(budget: str, env: str) -> str:
+    """What a budget means on an env (from :mod:`metapg_gp.budgets`); empty if unknown."""
+    try:
+        from metapg_gp.budgets import get_budget
+        from metapg_gp.envs import get_env_spec
+
+        return get_budget(budget).describe(get_env_spec(env))
+    except (ImportError, ValueError):
+        return ""

@@ -1,0 +1,175 @@
+"""A cheap deterministic stand-in for ``evaluate`` (tests and smoke runs; not the paper's fitness).
+
+Same signature and record as :func:`metapg_gp.evaluate.evaluate`, computed in milliseconds
+from the graph's fingerprint gradients (paper App. B, "Hashing") instead of RL training:
+scores rise with the alignment of the critic and policy gradients with SAC's, and the norm
+of the policy gradient trades performance against generalization, so a front appears. The
+per-seed spread is a deterministic function of (fingerprint, seed). Some graphs fail by rule,
+to exercise the failure paths of the driver:
+
+- an active ``sin``/``cos``/``tan`` node: status ``error``;
+- an active ``exp`` node, or a fingerprint ending in ``0`` or ``1`` (one graph in eight):
+  status ``ok`` but a NaN ``f_gen`` (breaks the record contract on purpose: non-finite numbers
+  must never reach selection);
+- a first-seed performance below :data:`HURDLE_THRESHOLD` with ``hurdle``: ``hurdle_failed``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Sequence
+from functools import cache
+from typing import Any
+
+import numpy as np
+
+from metapg_gp.graph import LossGraph
+from metapg_gp.records import EvalResult, Status
+
+HURDLE_THRESHOLD = 0.35
+ERROR_OPS = frozenset({"sin", "cos", "tan"})
+NAN_OPS = frozenset({"exp"})
+NAN_DIGEST_ENDS = "01"
+SLOW_SECONDS = 0.15
+
+
+@cache
+def _reference() -> tuple[np.ndarray, np.ndarray]:
+    from metapg_gp.fingerprint import gradients
+    from metapg_gp.zoo import sac
+
+    return tuple(_quantize(g) for g in gradients(sac()))  # type: ignore[return-value]
+
+
+def _quantize(g: np.ndarray) -> np.ndarray:
+    # thread counts change float sums in the last bits; scores must not
+    return np.asarray([float(f"{x:.7g}") for x in g])
+
+
+def _unit(digest: str, seed: int, name: str) -> float:
+    h = hashlib.sha256(f"{digest}:{seed}:{name}".encode()).hexdigest()
+    return int(h[:12], 16) / 16**12 * 2.0 - 1.0
+
+
+def _cos(x: np.ndarray, y: np.ndarray) -> float:
+    nx, ny = np.linalg.norm(x), np.linalg.norm(y)
+    return float(x @ y / (nx * ny)) if nx > 0 and ny > 0 else 0.0
+
+
+def _sigmoid(z: float) -> float:
+    return 1.0 / (1.0 + math.exp(-z))
+
+
+def features(graph: LossGraph) -> dict[str, float]:
+    """Gradient features vs SAC: cosines ``cp``/``cc`` and log norm ratios ``gp``/``gc``."""
+    from metapg_gp.fingerprint import gradients
+
+    pol, cri = (_quantize(g) for g in gradients(graph))
+    ref_pol, ref_cri = _reference()
+
+    def ratio(g: np.ndarray, ref: np.ndarray) -> float:
+        n = np.linalg.norm(g)
+        return float(np.log(n / np.linalg.norm(ref))) if n > 0 else -30.0
+
+    return {"cp": _cos(pol, ref_pol), "cc": _cos(cri, ref_cri), "gp": ratio(pol, ref_pol),
+            "gc": ratio(cri, ref_cri)}
+
+
+def _per_config(spec_grids: dict[str, tuple[float, ...]], train: dict[str, float],
+                gens: Sequence[float]) -> dict[str, dict[str, list[float]]]:
+    out = {}
+    for param, values in spec_grids.items():
+        curves = np.array([[g * math.exp(-0.6 * math.log(v / train[param]) ** 2 / (0.3 + g))
+                            for v in values] for g in gens])
+        out[param] = {"values": [float(v) for v in values],
+                      "mean": [round(float(x), 6) for x in curves.mean(axis=0)],
+                      "std": [round(float(x), 6) for x in curves.std(axis=0)]}
+    return out
+
+
+def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "quick", *,
+             kappa: float = 1.0, hurdle: bool = True, device: str = "cpu") -> EvalResult:
+    """Surrogate fitness with the contract of ``metapg_gp.evaluate.evaluate``; never raises.
+
+    Args:
+        graph: The loss graph.
+        env: Env name; unknown names give an ``error`` record.
+        seeds: Seeds; each gets its own deterministic score.
+        budget: Recorded only.
+        kappa: Stability penalty of the adjusted scores, mean - kappa * std (paper Eq. 3).
+        hurdle: Stop after the first seed below :data:`HURDLE_THRESHOLD` (paper Sec. 3.3).
+        device: Ignored.
+    """
+    del device
+    from metapg_gp.envs import get_env_spec
+    from metapg_gp.fingerprint import fingerprint
+
+    start = time.perf_counter()
+    seeds = [int(s) for s in seeds]
+    common: dict[str, Any] = {"seeds": seeds, "env": env, "budget": budget}
+    try:
+        spec = get_env_spec(env)
+        fp = fingerprint(graph)
+    except Exception as exc:
+        return EvalResult.failure(Status.ERROR, str(exc), wall_time=time.perf_counter() - start,
+                                  **common)
+    if not fp.valid or fp.digest is None:
+        reason = fp.reason or "invalid graph"
+        status = (Status.INCONSISTENT if reason.startswith("inconsistent") else
+                  Status.NONFINITE if reason.startswith("non-finite") else
+                  Status.NO_LEARNING_SIGNAL)
+        return EvalResult.failure(status, reason, **common)
+    digest = fp.digest
+    active_ops = {graph.nodes[i].op for i in graph.active()}
+    if active_ops & ERROR_OPS:
+        return EvalResult.failure(Status.ERROR, "surrogate rule: trigonometric op in the loss",
+                                  fingerprint=digest, wall_time=time.perf_counter() - start,
+                                  **common)
+    f = features(graph)
+    perf = _sigmoid(2.0 * f["cc"] + 0.5 * f["cp"] + 0.8 * math.tanh(f["gp"])
+                    - 0.4 * math.tanh(f["gc"]) ** 2 - 1.2)
+    gen = _sigmoid(1.5 * f["cp"] + 1.0 * f["cc"] - 0.8 * math.tanh(f["gp"])
+                   - 0.4 * math.tanh(f["gc"]) ** 2 - 1.2)
+    spread = 0.02 + 0.06 * (1.0 - f["cc"])
+    perfs, gens = [], []
+    for seed in seeds:
+        perfs.append(round(min(1.0, max(0.0, perf + spread * _unit(digest, seed, "p"))), 6))
+        gens.append(round(min(1.0, max(0.0, gen + spread * _unit(digest, seed, "g"))), 6))
+        if hurdle and len(perfs) == 1 and perfs[0] < HURDLE_THRESHOLD:
+            return EvalResult(fingerprint=digest, status=Status.HURDLE_FAILED,
+                              per_seed={"f_perf": perfs, "f_gen": gens},
+                              error=f"hurdle: f_perf {perfs[0]:.3f} < {HURDLE_THRESHOLD}",
+                              wall_time=time.perf_counter() - start, **common)
+    scores: dict[str, float] = {}
+    for name, xs in (("perf", perfs), ("gen", gens)):
+        mean, std = float(np.mean(xs)), float(np.std(xs))
+        scores.update({f"f_{name}": round(mean, 6), f"f_{name}_std": round(std, 6),
+                       f"f_{name}_adj": round(mean - kappa * std, 6),
+                       f"instability_{name}": round(std, 6)})
+    if active_ops & NAN_OPS or digest[-1] in NAN_DIGEST_ENDS:
+        scores["f_gen"] = scores["f_gen_adj"] = math.nan
+    return EvalResult(fingerprint=digest, status=Status.OK, scores=scores,
+                      per_seed={"f_perf": perfs, "f_gen": gens},
+                      wall_time=time.perf_counter() - start,
+                      extra={"surrogate": True,
+                             "per_config": _per_config(dict(spec.grids), spec.train_config, gens)},
+                      **common)
+
+
+def slow_evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "quick", *,
+                  kappa: float = 1.0, hurdle: bool = True, device: str = "cpu") -> EvalResult:
+    """:func:`evaluate` after sleeping :data:`SLOW_SECONDS` (for kill-and-resume tests).
+
+    Args:
+        graph: See :func:`evaluate`.
+        env: See :func:`evaluate`.
+        seeds: See :func:`evaluate`.
+        budget: See :func:`evaluate`.
+        kappa: See :func:`evaluate`.
+        hurdle: See :func:`evaluate`.
+        device: See :func:`evaluate`.
+    """
+    time.sleep(SLOW_SECONDS)
+    return evaluate(graph, env, seeds, budget, kappa=kappa, hurdle=hurdle, device=device)

@@ -1,0 +1,182 @@
+"""The evolution commands end to end: evolve, show, plot, validate, test, merge, resume.
+
+Evaluator: the surrogate fitness (``metapg_gp.surrogate``), passed by ``EVALUATOR`` below;
+drop that flag to run the same checks with the real ``metapg_gp.evaluate:evaluate``.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from metapg_gp.cli import app
+
+EVALUATOR = ["--evaluator", "metapg_gp.surrogate:evaluate"]
+SLOW = ["--evaluator", "metapg_gp.surrogate:slow_evaluate"]
+runner = CliRunner()
+
+
+def metapg(*args: str | Path) -> object:
+    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def log_rows(run_dir: Path) -> list[dict]:
+    lines = (run_dir / "logbook.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    return [{k: v for k, v in zip(head, line.split(",")) if k != "cpu_s"} for line in lines[1:]]
+
+
+def front(run_dir: Path) -> list[tuple]:
+    data = json.loads((run_dir / "pareto.json").read_text())
+    return [(m["fingerprint"], json.dumps(m["meta_train"]["scores"], sort_keys=True))
+            for m in data["members"]]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("quick") / "run"
+    r = metapg("evolve", "--preset", "pendulum-quick", "--generations", "1", "--population", "4",
+               "--run-dir", d, "--backend", "serial", *EVALUATOR)
+    assert r.exit_code == 0, r.output
+    assert "best-performer" in r.stdout
+    return d
+
+
+def test_pendulum_quick_then_show_plot_validate_test(quick_run: Path) -> None:
+    d = quick_run
+    assert {"run.sqlite", "pareto.json", "logbook.csv"} <= {p.name for p in d.iterdir()}
+    assert len(log_rows(d)) == 2
+    r = metapg("show", d)
+    assert r.exit_code == 0 and "fingerprint" in r.stdout and "SAC" in r.stdout
+    r = metapg("plot", d)
+    assert r.exit_code == 0 and (d / "population.png").exists()
+    r = metapg("validate", d, "--seeds", "2", "--backend", "serial")
+    assert r.exit_code == 0 and "seeds [1000, 1001]" in r.stdout and "valid " in r.stdout
+    r = metapg("test", d, "--env", "pendulum", "--member", "best-generalizer",
+               "--backend", "serial")
+    assert r.exit_code == 0 and "seeds [2000, 2001]" in r.stdout
+    r = metapg("test", d, "--env", "pendulum", "--member", "0", "--backend", "serial")
+    assert r.exit_code == 0, r.output
+    data = json.loads((d / "pareto.json").read_text())
+    assert data["run"]["seeds"]["validation"] == [1000, 1001]
+    assert all(m["meta_validation"] for m in data["members"])
+
+
+def test_presets_and_merge(quick_run: Path, tmp_path: Path) -> None:
+    r = metapg("presets")
+    assert r.exit_code == 0
+    for name in ("pendulum-quick", "pendulum-paper", "cartpole-paper", "walker-paper"):
+        assert name in r.stdout
+    other = tmp_path / "other"
+    assert metapg("evolve", "--generations", "1", "--population", "4", "--seed", "2",
+                  "--run-dir", other, "--backend", "serial", "--quiet",
+                  *EVALUATOR).exit_code == 0
+    r = metapg("merge", quick_run, other, "--out", tmp_path / "merged")
+    assert r.exit_code == 0 and (tmp_path / "merged" / "pareto.json").exists()
+    assert metapg("show", tmp_path / "merged").exit_code == 0
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["evolve", "--preset", "nope"], "unknown preset 'nope'"),
+    (["evolve", "--backend", "gpu-farm"], "unknown backend 'gpu-farm'"),
+    (["evolve", "--backend", "process", "--address", "auto"], "needs --backend ray"),
+    (["evolve", "--evaluator", "nowhere:evaluate"], "cannot be loaded"),
+    (["test", "{run}", "--env", "moon-lander", "--backend", "serial"], "unknown env 'moon-lander'"),
+    (["test", "{run}", "--env", "pendulum", "--member", "nobody"], "unknown member 'nobody'"),
+    (["evolve", "--run-dir", "{run}"], "already holds a run"),
+    (["show", "{bad}"], "not a MetaPG run store"),
+    (["resume", "{bad}"], "not a MetaPG run store"),
+    (["validate", "{bad}"], "not a MetaPG run store"),
+    (["plot", "{bad}"], "not a MetaPG run store"),
+    (["resume", "{missing}"], "does not exist"),
+])
+def test_bad_input_is_one_line(args: list[str], expected: str, quick_run: Path,
+                               tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "run.sqlite").write_bytes(b"\x00garbage, not a database\x00" * 64)
+    fill = {"{run}": str(quick_run), "{bad}": str(bad), "{missing}": str(tmp_path / "missing")}
+    args = [fill.get(a, a) for a in args]
+    if args[0] == "evolve" and "--evaluator" not in args:
+        args += EVALUATOR
+    r = runner.invoke(app, args)
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and expected in lines[0], r.stderr
+
+
+def test_process_backend_matches_serial(tmp_path: Path) -> None:
+    common = ["--generations", "2", "--population", "6", "--seed", "5", "--quiet", *EVALUATOR]
+    assert metapg("evolve", "--run-dir", tmp_path / "s", "--backend", "serial",
+                  *common).exit_code == 0
+    r = metapg("evolve", "--run-dir", tmp_path / "p", "--backend", "process", "--workers", "2",
+               *common)
+    assert r.exit_code == 0, r.output
+    assert log_rows(tmp_path / "p") == log_rows(tmp_path / "s")
+    assert front(tmp_path / "p") == front(tmp_path / "s")
+
+
+def _store_state(db: Path) -> tuple[int, dict[int, int]]:
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
+    try:
+        last = con.execute("SELECT MAX(generation) FROM generations").fetchone()[0]
+        counts = dict(con.execute("SELECT generation, COUNT(*) FROM evaluations WHERE "
+                                  "source='evaluated' GROUP BY generation").fetchall())
+    finally:
+        con.close()
+    return (-1 if last is None else last), counts
+
+
+def test_sigkill_mid_generation_then_resume(tmp_path: Path) -> None:
+    """A real ``metapg evolve`` subprocess (serial backend, slowed surrogate evaluator) is
+    killed with SIGKILL while a generation is half evaluated; ``metapg resume`` loses no
+    finished evaluation and ends with the front and logbook of an uninterrupted run."""
+    args = ["--generations", "5", "--population", "8", "--seed", "1", "--backend", "serial",
+            "--quiet", *SLOW]
+    ref = tmp_path / "ref"
+    assert metapg("evolve", "--run-dir", ref, *args).exit_code == 0
+    evals = [int(row["evals"]) for row in log_rows(ref)]
+    target = next(g for g, n in enumerate(evals) if g >= 1 and n >= 3)  # room to land inside
+
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "metapg_gp.cli", "evolve", "--run-dir", str(killed), *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (killed / "run.sqlite").exists():
+                last, counts = _store_state(killed / "run.sqlite")
+                if last == target - 1 and counts.get(target, 0) >= 1:
+                    break
+            time.sleep(0.01)
+        else:
+            pytest.fail(f"never saw generation {target} start: {proc.stderr.read()}")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    last, counts = _store_state(killed / "run.sqlite")
+    assert last == target - 1 and 1 <= counts[target] < evals[target], "killed mid-generation"
+    con = sqlite3.connect(killed / "run.sqlite")
+    before = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
+    con.close()
+
+    res = subprocess.run([sys.executable, "-m", "metapg_gp.cli", "resume", str(killed),
+                          "--backend", "serial", "--quiet"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    con = sqlite3.connect(killed / "run.sqlite")
+    after = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
+    con.close()
+    assert all(after[k] == t for k, t in before.items()), "a finished evaluation was redone"
+    assert log_rows(killed) == log_rows(ref)
+    assert front(killed) == front(ref)
+    assert len(after) == len(dict(sqlite3.connect(ref / "run.sqlite").execute(
+        "SELECT key, created FROM evaluations").fetchall()))

@@ -1,0 +1,301 @@
+"""Algorithm 1 on DEAP: NSGA-II wiring (ZDT1), the loop with the surrogate, phases, resume."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+
+import pytest
+from deap import base, benchmarks, creator, tools
+from deap.benchmarks.tools import hypervolume
+
+from metapg_gp.backends import SURROGATE_EVALUATOR
+from metapg_gp.evolve import (
+    WORST_MINIMIZED,
+    Callback,
+    Evolution,
+    EvolutionConfig,
+    binary_tournament,
+    deap_classes,
+    first_offspring,
+    next_generation,
+    objective_values,
+    rank_and_select,
+)
+from metapg_gp.graph import LossGraph, Node
+from metapg_gp.phases import merge, meta_test, validate
+from metapg_gp.records import EvalResult, Status
+from metapg_gp.report import RunView, export_run, plot_run, show_run
+from metapg_gp.store import RunStore, finite_scores
+from metapg_gp.surrogate import evaluate as surrogate
+from metapg_gp.zoo import GraphBuilder, sac
+
+OBJ = ("f_perf_adj", "f_gen_adj")
+
+
+def config(**kw: object) -> EvolutionConfig:
+    base_kw: dict[str, object] = {"population": 10, "generations": 6,
+                                  "evaluator": SURROGATE_EVALUATOR, "seed": 3}
+    base_kw.update(kw)
+    return EvolutionConfig(**base_kw)  # type: ignore[arg-type]
+
+
+def log_rows(logbook: list[dict]) -> list[dict]:
+    """Logbook rows without the timing column."""
+    return [{k: v for k, v in row.items() if k != "cpu_s"} for row in logbook]
+
+
+# ---------------------------------------------------------------------------- NSGA-II wiring
+def test_zdt1_hypervolume_with_our_selection() -> None:
+    """Same rank/crowding tournament + selNSGA2 path as evolution, on DEAP's ZDT1 test."""
+    if not hasattr(creator, "ZDT1Fitness_metapg"):
+        creator.create("ZDT1Fitness_metapg", base.Fitness, weights=(-1.0, -1.0))
+        creator.create("ZDT1Individual_metapg", list, fitness=creator.ZDT1Fitness_metapg)
+    ind_cls = creator.ZDT1Individual_metapg
+    ndim, mu, ngen, lo, up = 30, 48, 150, 0.0, 1.0
+    random.seed(64)  # DEAP's SBX and polynomial mutation draw from the global module
+    rng = random.Random(64)
+
+    def vary(parents: list) -> list:
+        children = [ind_cls(p) for p in parents]
+        for a, b in zip(children[::2], children[1::2]):
+            if rng.random() <= 0.9:
+                tools.cxSimulatedBinaryBounded(a, b, eta=20.0, low=lo, up=up)
+        for c in children:
+            tools.mutPolynomialBounded(c, eta=20.0, low=lo, up=up, indpb=1.0 / ndim)
+            c.fitness.values = benchmarks.zdt1(c)
+        return children
+
+    toolbox = base.Toolbox()
+    toolbox.register("select", rank_and_select)
+    toolbox.register("parents", binary_tournament, rng=rng)
+    toolbox.register("vary", vary)
+    pop = [ind_cls(rng.uniform(lo, up) for _ in range(ndim)) for _ in range(mu)]
+    for ind in pop:
+        ind.fitness.values = benchmarks.zdt1(ind)
+    off = first_offspring(toolbox, pop)
+    for _ in range(ngen):
+        pop, off = next_generation(toolbox, pop, off, mu)
+    final = rank_and_select(pop + off, mu)
+    assert hypervolume(final, [11.0, 11.0]) > 116
+
+
+def test_binary_tournament_any_size_and_deterministic() -> None:
+    ind_cls = deap_classes([1.0, 1.0], base_class=list)
+    pop = [ind_cls([i]) for i in range(5)]
+    for i, ind in enumerate(pop):
+        ind.fitness.values = (i, 4 - i)
+    chosen = rank_and_select(pop, 5)
+    a = binary_tournament(chosen, 7, random.Random(1))
+    b = binary_tournament(chosen, 7, random.Random(1))
+    assert len(a) == 7 and [x[0] for x in a] == [x[0] for x in b]
+    assert binary_tournament(chosen[:1], 3, random.Random(0)) == [chosen[0]] * 3
+
+
+def test_creator_classes_created_once() -> None:
+    assert deap_classes([1.0, 1.0]) is deap_classes([1.0, 1.0])
+    three = deap_classes([1.0, 1.0, -1.0])
+    assert three.__name__.startswith("MetaPGIndividual_") and issubclass(three, LossGraph)
+    assert three(sac().nodes).fitness.weights == (1.0, 1.0, -1.0)
+
+
+def test_objective_values_never_non_finite() -> None:
+    objs = (("f_perf_adj", 1.0), ("instability_perf", -1.0))
+    ok = EvalResult(fingerprint="x", status=Status.OK,
+                    scores={"f_perf_adj": 0.5, "instability_perf": 0.1})
+    nan = EvalResult(fingerprint="x", status=Status.OK,
+                     scores={"f_perf_adj": math.nan, "instability_perf": 0.1})
+    failed = EvalResult.failure(Status.HURDLE_FAILED, "hurdle")
+    assert objective_values(ok, objs) == (0.5, 0.1)
+    assert objective_values(nan, objs) == (0.0, WORST_MINIMIZED)
+    assert objective_values(failed, objs) == (0.0, WORST_MINIMIZED)
+
+
+def test_config_round_trip_and_checks() -> None:
+    c = config(objectives=(("f_perf_adj", 1.0), ("f_gen_adj", 1.0), ("instability_gen", -1.0)))
+    assert EvolutionConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    with pytest.raises(ValueError, match="disjoint"):
+        config(train_seeds=(0, 1), validation_seeds=(1, 2))
+    with pytest.raises(ValueError, match="generations or max_evaluations"):
+        config(generations=None)
+    sets = EvolutionConfig.seed_sets(3)
+    assert sets["validation_seeds"] == (1000, 1001, 1002) and sets["test_seeds"][0] == 2000
+
+
+# ---------------------------------------------------------------------------- surrogate
+def _with_op(op: str) -> LossGraph:
+    """SAC with the critic loss wrapped in ``op`` (active)."""
+    g = sac()
+    nodes = list(g.nodes[:-2])
+    nodes.append(Node(op, (g.nodes[-1].args[0],)))
+    return LossGraph([*nodes, g.nodes[-2], Node("critic_loss", (len(nodes) - 1,))])
+
+
+def test_surrogate_is_a_deterministic_function_of_the_graph() -> None:
+    a, b = surrogate(sac(), "pendulum", [0, 1]), surrogate(sac(), "pendulum", [0, 1])
+    assert a.status is Status.OK and a.scores == b.scores and set(OBJ) <= set(a.scores)
+    assert a.extra["per_config"]["mass"]["values"][0] == 0.1
+    assert surrogate(_with_op("sin"), "pendulum", [0]).status is Status.ERROR
+    nan = surrogate(_with_op("exp"), "pendulum", [0, 1], hurdle=False)
+    assert nan.status is Status.OK and math.isnan(nan.scores["f_gen_adj"])
+    assert surrogate(sac(), "nope", [0]).status is Status.ERROR
+    b = GraphBuilder()
+    dead = b.build(b.op("mean_all", b.r), b.op("mean_all", b.r))
+    assert surrogate(dead, "pendulum", [0]).status is Status.NO_LEARNING_SIGNAL
+
+
+# ---------------------------------------------------------------------------- the loop
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory):
+    d = tmp_path_factory.mktemp("run") / "r"
+    cfg = config(population=12, generations=8)
+    with RunStore.create(d, cfg.to_dict()) as store:
+        from metapg_gp.report import Exports
+
+        result = Evolution(cfg, store=store, callbacks=[Exports()]).run()
+    return d, result
+
+
+def test_whole_evolution_with_surrogate(run_dir) -> None:
+    d, result = run_dir
+    assert result.generation == 8 and len(result.logbook) == 9
+    rows = result.logbook
+    assert rows[0]["evals"] + rows[0]["cache_hits"] + rows[0]["invalid"] == 24
+    assert all(r["evals"] + r["cache_hits"] + r["invalid"] == 12 for r in rows[1:])
+    with RunStore.open(d) as store:
+        recs = [ev.record for ev in store.evaluations("train")]
+        assert store.count_evaluations() == len(recs)
+        statuses = {r.status for r in recs}
+        # every failure path of the loop ran: hurdle, rule-based error, no learning signal
+        # (rejected by the fingerprint without training) and an OK record with a NaN score
+        assert {Status.OK, Status.HURDLE_FAILED, Status.ERROR,
+                Status.NO_LEARNING_SIGNAL} <= statuses
+        assert any(r.status is Status.OK and not finite_scores(r, OBJ) for r in recs)
+        assert sum(r["invalid"] for r in store.logbook()) > 0
+        assert sum(r["hurdle"] for r in store.logbook()) == sum(
+            r.status is Status.HURDLE_FAILED for r in recs)
+        assert log_rows(store.logbook()) == log_rows(list(result.logbook))
+        view = RunView(store)
+        assert [m.key for m in view.members] == [ind.key for ind in result.front]
+    # failed or non-finite individuals never reach the first front
+    assert result.front and all(finite_scores(ind.record, OBJ) for ind in result.front)
+    first = tools.sortNondominated(result.population + result.offspring,
+                                   len(result.population) * 2, first_front_only=True)[0]
+    assert all(finite_scores(ind.record, OBJ) for ind in first)
+    pareto = json.loads((d / "pareto.json").read_text())
+    assert pareto["members"] and all(m["meta_train"]["status"] == "ok" for m in pareto["members"])
+    assert pareto["reference"]["name"] == "sac"
+    assert all(m["formulas"] for m in pareto["members"])
+    csv_lines = (d / "logbook.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("gen,evals,cache_hits") and len(csv_lines) == 10
+
+
+def test_show_plot_and_phases(run_dir, tmp_path) -> None:
+    d, result = run_dir
+    text = show_run(d)
+    assert "SAC" in text and "best-performer" in text and "L_" in text
+    lines = plot_run(d)
+    assert (d / "population.png").stat().st_size > 0 and (d / "perturbation.png").exists()
+    assert len(lines) == 2
+    entry = validate(d, seeds=3)
+    assert entry["seeds"] == [1000, 1001, 1002] and entry["members"]
+    with RunStore.open(d) as store:
+        view = RunView(store)
+        assert view.members and all(m.validation is not None for m in view.members)
+        assert view.reference is not None and view.reference.validation is not None
+        assert all(r.record.seeds == [1000, 1001, 1002]
+                   for r in store.evaluations("validate"))
+    assert "valid f_perf_adj" in show_run(d)
+    out = meta_test(d, "cartpole", member="best-performer")
+    assert out["seeds"] == [2000, 2001] and out["record"].env == "cartpole"
+    pareto = json.loads((d / "pareto.json").read_text())
+    assert any(m["meta_test"] for m in pareto["members"])
+    assert any(m["meta_validation"] for m in pareto["members"])
+    with pytest.raises(ValueError, match="out of range"):
+        meta_test(d, "cartpole", member="99")
+    plot_run(d)  # with a meta-validation panel
+
+
+def test_merge_repeats(run_dir, tmp_path) -> None:
+    d, result = run_dir
+    other = tmp_path / "other"
+    cfg = config(population=12, generations=3, seed=11)
+    with RunStore.create(other, cfg.to_dict()) as store:
+        Evolution(cfg, store=store).run()
+    out = merge([d, other], tmp_path / "merged")
+    with RunStore.open(out) as store:
+        view = RunView(store)
+        assert len(view.evo.population) == 24
+        assert view.members and store.get_meta("merged_from")
+        with pytest.raises(ValueError, match="cannot be resumed"):
+            Evolution.resume(store)
+    assert (out / "pareto.json").exists()
+    with pytest.raises(ValueError, match="differs"):
+        bad = tmp_path / "bad"
+        cfg2 = config(population=4, generations=0, env="cartpole")
+        with RunStore.create(bad, cfg2.to_dict()) as store:
+            Evolution(cfg2, store=store).run()
+        merge([d, bad], tmp_path / "merged2")
+
+
+def test_same_seed_same_run_and_three_objectives() -> None:
+    a = Evolution(config()).run()
+    b = Evolution(config()).run()
+    assert log_rows(list(a.logbook)) == log_rows(list(b.logbook))
+    assert [i.key for i in a.front] == [i.key for i in b.front]
+    c = Evolution(config(seed=4)).run()
+    assert [i.key for i in a.population] != [i.key for i in c.population]
+    three = Evolution(config(objectives=(("f_perf_adj", 1.0), ("f_gen_adj", 1.0),
+                                         ("instability_perf", -1.0)))).run()
+    assert all(len(i.fitness.values) == 3 for i in three.front)
+    assert "best_instability_perf" in three.logbook[0]
+
+
+class _Crash(Callback):
+    """Raises after ``n`` finished evaluations of generation ``gen`` (a crash mid-generation)."""
+
+    def __init__(self, gen: int, n: int) -> None:
+        self.gen, self.n = gen, n
+
+    def on_record(self, evo: Evolution, outcome) -> None:
+        if evo.generation == self.gen and outcome.source == "evaluated":
+            self.n -= 1
+            if self.n == 0:
+                raise KeyboardInterrupt
+
+
+def test_crash_mid_generation_then_resume_matches(tmp_path) -> None:
+    cfg = config(generations=6)
+    ref = Evolution(cfg).run()
+    with RunStore.create(tmp_path / "r", cfg.to_dict()) as store:
+        with pytest.raises(KeyboardInterrupt):
+            Evolution(cfg, store=store, callbacks=[_Crash(gen=3, n=1)]).run()
+        assert store.last_generation() == 2
+        before = {ev.key: ev.created for ev in store.evaluations()}
+    with RunStore.open(tmp_path / "r") as store:
+        res = Evolution.resume(store).run()
+        after = {ev.key: ev.created for ev in store.evaluations()}
+    assert all(after[k] == t for k, t in before.items())  # nothing finished was redone
+    assert log_rows(list(res.logbook)) == log_rows(list(ref.logbook))
+    assert [i.key for i in res.front] == [i.key for i in ref.front]
+    assert [i.key for i in res.population] == [i.key for i in ref.population]
+
+
+def test_resume_extends_a_finished_run(tmp_path) -> None:
+    long = Evolution(config(generations=5)).run()
+    with RunStore.create(tmp_path / "r", config(generations=2).to_dict()) as store:
+        Evolution(config(generations=2), store=store).run()
+        res = Evolution.resume(store, generations=5).run()
+    assert log_rows(list(res.logbook)) == log_rows(list(long.logbook))
+
+
+def test_evaluation_budget_stops_the_run() -> None:
+    res = Evolution(config(generations=None, max_evaluations=6)).run()
+    assert res.evaluations >= 6 and sum(r["evals"] for r in res.logbook[:-1]) < 6
+
+
+def test_export_run_rewrites_outputs(run_dir) -> None:
+    d, _ = run_dir
+    paths = export_run(d)
+    assert [p.name for p in paths] == ["pareto.json", "logbook.csv"]

@@ -1,0 +1,176 @@
+"""Run store (SQLite, WAL) and the fingerprint cache in front of the backends."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import sqlite3
+
+import pytest
+
+from metapg_gp.backends import SURROGATE_EVALUATOR, SerialBackend, run_task
+from metapg_gp.graph import pad
+from metapg_gp.mutation import mutate
+from metapg_gp.records import EvalResult, Status
+from metapg_gp.store import (
+    CachedEvaluation,
+    EvalSpec,
+    Member,
+    RunStore,
+    StoreError,
+    rng_state_from_json,
+    rng_state_to_json,
+)
+from metapg_gp.zoo import GraphBuilder, sac
+
+SPEC = EvalSpec(env="pendulum", seeds=(0, 1), budget="quick", evaluator=SURROGATE_EVALUATOR)
+
+
+def test_create_open_and_errors(tmp_path) -> None:
+    with RunStore.create(tmp_path / "r", {"env": "pendulum"}) as store:
+        assert store.config == {"env": "pendulum"}
+        mode = store.db.execute("PRAGMA journal_mode").fetchone()[0]
+        assert mode == "wal"
+    with pytest.raises(StoreError, match="already holds a run"):
+        RunStore.create(tmp_path / "r", {})
+    with RunStore.open(tmp_path / "r") as store:
+        assert store.config["env"] == "pendulum"
+    with pytest.raises(StoreError, match="does not exist"):
+        RunStore.open(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(StoreError, match="not a run directory"):
+        RunStore.open(tmp_path / "empty")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "run.sqlite").write_bytes(b"this is not sqlite, just garbage " * 100)
+    with pytest.raises(StoreError, match="not a MetaPG run store"):
+        RunStore.open(tmp_path / "bad")
+    other = tmp_path / "other"
+    other.mkdir()
+    sqlite3.connect(other / "run.sqlite").execute("CREATE TABLE t (x)").connection.commit()
+    with pytest.raises(StoreError, match="not a MetaPG run store"):
+        RunStore.open(other)
+
+
+def test_evaluation_round_trip_keeps_nan_and_first_writer(tmp_path) -> None:
+    store = RunStore(":memory:")
+    rec = EvalResult(fingerprint="abc", status=Status.OK, scores={"f_perf_adj": 0.25,
+                     "f_gen_adj": math.nan}, per_seed={"f_perf": [0.2, 0.3]}, seeds=[0, 1],
+                     env="pendulum", budget="quick", wall_time=1.5, extra={"x": [1]})
+    kw = {"graph_json": sac().to_json(), "env": "pendulum", "seeds": [0, 1], "budget": "quick",
+          "evaluator": "e", "phase": "train", "generation": 2, "source": "evaluated"}
+    store.put_evaluation("k", rec, **kw)
+    store.put_evaluation("k", EvalResult.failure(Status.ERROR, "later"), **kw)
+    got = store.get_evaluation("k")
+    assert got is not None and got.generation == 2 and got.source == "evaluated"
+    assert got.record.scores["f_perf_adj"] == 0.25 and math.isnan(got.record.scores["f_gen_adj"])
+    assert got.record.per_seed == rec.per_seed and got.record.status is Status.OK
+    assert got.graph_json == sac().to_json()
+    assert store.count_evaluations() == 1 and store.get_evaluation("missing") is None
+
+
+def test_generations_and_rng_state(tmp_path) -> None:
+    store = RunStore(tmp_path / "run.sqlite")
+    rng = random.Random(5)
+    rng.random()
+    state = rng_state_to_json(rng.getstate())
+    expected = [rng.random() for _ in range(3)]
+    members = [Member(graph_json=sac().to_json(), key="a"), Member(graph_json="{}", key="b")]
+    store.save_generation(0, {"population": members, "offspring": members[:1]}, state,
+                          {"gen": 0, "evals": 2})
+    store.save_generation(1, {"population": members[::-1]}, state, {"gen": 1, "evals": 0})
+    assert store.last_generation() == 1
+    assert [m.key for m in store.members(1, "population")] == ["b", "a"]
+    assert store.members(0, "offspring") == members[:1]
+    assert [r["gen"] for r in store.logbook()] == [0, 1]
+    again = random.Random()
+    again.setstate(rng_state_from_json(store.rng_state(0)))
+    assert [again.random() for _ in range(3)] == expected
+    with pytest.raises(sqlite3.IntegrityError), store.transaction():  # atomic: all or nothing
+        store.db.execute("INSERT INTO generations VALUES (7, NULL, '{}', 0)")
+        store.db.execute("INSERT INTO generations VALUES (7, NULL, '{}', 0)")
+    assert store.last_generation() == 1
+
+
+class CountingMap:
+    """A ``toolbox.map`` that counts the tasks it runs."""
+
+    def __init__(self) -> None:
+        self.tasks: list = []
+
+    def __call__(self, fn, items, **kw):
+        items = list(items)
+        self.tasks += items
+        return SerialBackend().map(fn, items, **kw)
+
+
+def _graphs(n: int) -> list:
+    rng = random.Random(2)
+    base = pad(sac(), rng)
+    return [mutate(base, rng) for _ in range(n)]
+
+
+def test_cache_invalid_duplicates_and_generations() -> None:
+    store, counting = RunStore(":memory:"), CountingMap()
+    engine = CachedEvaluation(SPEC, store=store, map=counting, evaluate=run_task)
+    b = GraphBuilder()
+    dead = b.build(b.op("mean_all", b.r), b.op("mean_all", b.r))  # no learning signal
+    padded = [pad(sac(), random.Random(i)) for i in range(3)]   # same fingerprint
+    out = engine([*padded, dead], generation=0)
+    assert [o.source for o in out] == ["evaluated", "cache", "cache", "invalid"]
+    assert out[3].record.status is Status.NO_LEARNING_SIGNAL
+    assert len(counting.tasks) == 1, "invalid graphs and duplicates never train"
+    assert out[0].record.scores == out[1].record.scores
+    again = engine([padded[0], dead], generation=1)
+    assert [o.source for o in again] == ["cache", "invalid"] and len(counting.tasks) == 1
+    # a re-run of generation 0 (a resume) counts its finished evaluation as an evaluation
+    assert engine(padded[:1], generation=0)[0].source == "evaluated"
+    assert len(counting.tasks) == 1
+
+
+def test_cache_across_stores_and_merge_import(tmp_path) -> None:
+    graphs = _graphs(4)
+    with RunStore.create(tmp_path / "a", {"x": 1}) as a:
+        CachedEvaluation(SPEC, store=a, map=SerialBackend().map, evaluate=run_task)(graphs)
+        n_a = a.count_evaluations()
+    counting = CountingMap()
+    with RunStore.create(tmp_path / "b", {"x": 1}) as b:
+        engine = CachedEvaluation(SPEC, store=b, map=counting, evaluate=run_task,
+                                  cache_from=[str(tmp_path / "a")])
+        out = engine(graphs)
+        assert not counting.tasks and all(o.source in ("cache", "invalid") for o in out)
+        assert b.count_evaluations() == n_a
+        assert {ev.source for ev in b.evaluations()} <= {"imported", "invalid"}
+        other_seeds = EvalSpec(env="pendulum", seeds=(1000,), budget="quick",
+                               evaluator=SURROGATE_EVALUATOR, phase="validate")
+        CachedEvaluation(other_seeds, store=b, map=counting, evaluate=run_task)(graphs[:1])
+        assert len(counting.tasks) == 1, "other seeds are another key"
+    with RunStore.create(tmp_path / "c", {"x": 1}) as c, RunStore.open(tmp_path / "b") as b:
+        assert c.import_evaluations(b) == b.count_evaluations()
+        assert c.import_evaluations(b) == 0
+
+
+def test_worker_failure_becomes_a_record() -> None:
+    def broken_map(fn, items, *, on_result=None, on_error=None):
+        out = []
+        for i, item in enumerate(items):
+            r = on_error(item, RuntimeError("segfault"))
+            on_result(i, r)
+            out.append(r)
+        return out
+
+    store = RunStore(":memory:")
+    out = CachedEvaluation(SPEC, store=store, map=broken_map, evaluate=run_task)([sac()])
+    assert out[0].record.status is Status.ERROR and "worker died" in out[0].record.error
+    assert json.loads(store.db.execute("SELECT record FROM evaluations").fetchone()[0])
+
+
+def test_run_task_never_raises() -> None:
+    from metapg_gp.backends import EvalTask
+
+    bad = run_task(EvalTask(graph_json="{", env="pendulum", seeds=(0,), budget="quick",
+                            evaluator=SURROGATE_EVALUATOR))
+    assert bad.status is Status.ERROR and "malformed graph JSON" in bad.error
+    missing = run_task(EvalTask(graph_json=sac().to_json(), env="pendulum", seeds=(0,),
+                                budget="quick", evaluator="nowhere.module:evaluate"))
+    assert missing.status is Status.ERROR and "cannot be loaded" in missing.error
