@@ -78,7 +78,7 @@ def run_task(task: EvalTask) -> EvalResult:
     """Run one evaluation; never raises (errors become an ``error`` record)."""
     from metapg_gp.graph import LossGraph
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         graph = LossGraph.from_json(task.graph_json)
         record = load_evaluator(task.evaluator)(graph, task.env, list(task.seeds), task.budget,
@@ -93,6 +93,7 @@ def run_task(task: EvalTask) -> EvalResult:
                                   extra={"traceback": traceback.format_exc(limit=8)})
     if not record.wall_time:
         record.wall_time = time.perf_counter() - start
+    record.extra.setdefault("cpu_s", time.process_time() - cpu)  # all threads of the worker
     return record
 
 
@@ -110,7 +111,16 @@ class Backend(Protocol):
     """What the evolution needs from a backend (``toolbox.map`` plus a close)."""
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *, on_result: OnResult | None = None,
-            on_error: OnError | None = None) -> list[R]: ...
+            on_error: OnError | None = None) -> list[R]:
+        """``[fn(x) for x in items]`` in input order, computed wherever the backend runs.
+
+        Args:
+            fn: A picklable function (``run_task``).
+            items: Its inputs.
+            on_result: ``on_result(index, result)`` as each result arrives.
+            on_error: ``on_error(item, exc) -> result`` stands in for a task that raised or
+                whose worker died past the retries; without it the error propagates.
+        """
 
     def close(self) -> None: ...
 

@@ -19,9 +19,10 @@ from typing import Any
 from deap import base, creator, tools
 
 from metapg_gp.backends import DEFAULT_EVALUATOR, Backend, SerialBackend, run_task
+from metapg_gp.fitness import instability
 from metapg_gp.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph
 from metapg_gp.mutation import mutate
-from metapg_gp.records import WORST_FITNESS, Status
+from metapg_gp.records import WORST_FITNESS, EvalResult, Status
 from metapg_gp.store import (
     CachedEvaluation,
     EvalSpec,
@@ -34,7 +35,7 @@ from metapg_gp.store import (
 )
 
 DEFAULT_OBJECTIVES: tuple[tuple[str, float], ...] = (("f_perf_adj", 1.0), ("f_gen_adj", 1.0))
-WORST_MINIMIZED = 1.0  # normalized scores and their spreads lie in [0, 1] (paper Sec. 4)
+WORST_MINIMIZED = 1e15  # above any instability sigma / sigma_WS (fitness.instability caps at 1e12x)
 VALIDATION_SEED_BASE, TEST_SEED_BASE = 1000, 2000
 MUTATION_TRIES = 10
 LOG_COUNTS = ("gen", "evals", "cache_hits", "invalid", "hurdle", "failed", "cpu_s",
@@ -115,7 +116,13 @@ class EvolutionConfig:
 
     def eval_spec(self, *, phase: str = "train", env: str | None = None,
                   seeds: Sequence[int] | None = None) -> EvalSpec:
-        """How to evaluate a graph in one phase (seeds default to S_train)."""
+        """How to evaluate a graph in one phase.
+
+        Args:
+            phase: ``train``, ``validate`` or ``test``.
+            env: Env (default: the training env).
+            seeds: Seeds (default: S_train).
+        """
         return EvalSpec(env=env or self.env, budget=self.budget, evaluator=self.evaluator,
                         seeds=tuple(self.train_seeds if seeds is None else seeds), phase=phase,
                         options={"kappa": self.kappa, "hurdle": self.hurdle,
@@ -144,15 +151,44 @@ class EvolutionConfig:
 
 def objective_values(record: Any, objectives: Sequence[tuple[str, float]]) -> tuple[float, ...]:
     """Finite fitness values of a record: the worst value on every objective unless the record
-    is OK and all objective scores are finite (non-finite numbers never reach selNSGA2)."""
+    is OK and all objective scores are finite (non-finite numbers never reach selNSGA2).
+
+    Args:
+        record: An :class:`EvalResult`.
+        objectives: (score name, weight) pairs (App. B, "Encoding multiple objectives").
+    """
     names = [n for n, _ in objectives]
     if finite_scores(record, names):
         return tuple(float(record.scores[n]) for n in names)
     return tuple(WORST_FITNESS if w > 0 else WORST_MINIMIZED for _, w in objectives)
 
 
+def with_instability(record: EvalResult, reference: EvalResult | None) -> EvalResult:
+    """``record`` with ``instability_perf``/``instability_gen`` = sigma / sigma_WS added when
+    missing, the spread of each score over seeds relative to the warm start's on the same seeds
+    (App. D tables; the stability the paper encodes implicitly).
+
+    Args:
+        record: A record of one phase.
+        reference: The warm start's record of the same phase, env and seeds.
+    """
+    if record.status.failed or reference is None or reference.status.failed:
+        return record
+    add = {}
+    for name in ("perf", "gen"):
+        ref_std, xs = reference.scores.get(f"f_{name}_std"), record.per_seed.get(f"f_{name}")
+        if f"instability_{name}" not in record.scores and xs and isinstance(ref_std, float):
+            add[f"instability_{name}"] = instability(xs, ref_std)
+    return replace(record, scores={**record.scores, **add}) if add else record
+
+
 def deap_classes(weights: Sequence[float], base_class: type = LossGraph) -> type:
-    """The creator individual class for ``weights`` (created once, under unique names)."""
+    """The creator individual class for ``weights`` (created once, under unique names).
+
+    Args:
+        weights: Fitness weights, one per objective (+1 maximize, -1 minimize).
+        base_class: What the individual is (a :class:`LossGraph`; ``list`` for tests).
+    """
     tag = "_".join(f"{w:g}".replace("-", "m").replace(".", "p") for w in weights)
     suffix = f"{base_class.__name__}_{tag}"
     fit, ind = f"MetaPGFitness_{tag}", f"MetaPGIndividual_{suffix}"
@@ -173,7 +209,12 @@ def assign_rank_crowding(individuals: Sequence[Any]) -> None:
 
 
 def rank_and_select(individuals: Sequence[Any], k: int) -> list[Any]:
-    """RankAndSelect (Alg. 1): ``tools.selNSGA2``, then the ranks the tournament needs."""
+    """RankAndSelect (Alg. 1): ``tools.selNSGA2``, then the ranks the tournament needs.
+
+    Args:
+        individuals: R = P ∪ Q with valid fitness.
+        k: How many to keep (the population size; App. B steps 1-3).
+    """
     chosen = tools.selNSGA2(list(individuals), k)
     for rank, front in enumerate(tools.sortNondominated(chosen, len(chosen))):
         for ind in front:  # a kept individual's rank in R equals its rank among the chosen
@@ -186,6 +227,11 @@ def binary_tournament(individuals: Sequence[Any], k: int, rng: random.Random) ->
 
     Any ``k`` works (``tools.selTournamentDCD`` needs a multiple of 4); draws come from
     ``rng`` only, so a run is reproducible.
+
+    Args:
+        individuals: A population with ``fitness.rank`` and ``fitness.crowding_dist``.
+        k: Number of parents.
+        rng: The run's random source.
     """
     chosen = []
     for _ in range(k):
@@ -201,7 +247,12 @@ def binary_tournament(individuals: Sequence[Any], k: int, rng: random.Random) ->
 
 
 def first_offspring(toolbox: base.Toolbox, population: list[Any]) -> list[Any]:
-    """Q_0 = Offspring(P_0) (Alg. 1 line 3)."""
+    """Q_0 = Offspring(P_0) (Alg. 1 line 3).
+
+    Args:
+        toolbox: Provides ``parents`` and ``vary`` (see :func:`next_generation`).
+        population: P_0 with valid fitness.
+    """
     assign_rank_crowding(population)
     return toolbox.vary(toolbox.parents(population, len(population)))
 
@@ -210,8 +261,13 @@ def next_generation(toolbox: base.Toolbox, population: list[Any], offspring: lis
                     mu: int) -> tuple[list[Any], list[Any]]:
     """Alg. 1 lines 5-7: R = P ∪ Q; P = RankAndSelect(R); Q = Offspring(P).
 
-    ``toolbox`` provides ``select`` (:func:`rank_and_select`), ``parents``
-    (:func:`binary_tournament`) and ``vary`` (parents -> children).
+    Args:
+        toolbox: Provides ``select`` (:func:`rank_and_select`), ``parents``
+            (:func:`binary_tournament`) and ``vary`` (parents -> children; mutation only in
+            MetaPG).
+        population: P_{t-1}.
+        offspring: Q_{t-1}, evaluated.
+        mu: Population size.
     """
     selected = toolbox.select(list(population) + list(offspring), mu)
     return selected, toolbox.vary(toolbox.parents(selected, len(selected)))
@@ -280,7 +336,7 @@ class _Counts:
             self.cache_hits += 1
         else:
             self.evals += 1
-            self.cpu_s += o.record.wall_time
+            self.cpu_s += float(o.record.extra.get("cpu_s", o.record.wall_time))
             if o.record.status is Status.HURDLE_FAILED:
                 self.hurdle += 1
             elif o.record.status.failed:
@@ -324,6 +380,7 @@ class Evolution:
         self.population: list[Any] = []
         self.offspring: list[Any] = []
         self.evaluations = 0
+        self.reference: EvalResult | None = None
         self._counts = _Counts()
 
     @property
@@ -390,6 +447,9 @@ class Evolution:
 
         warm = get_loss(self.config.warm_start)
         self.generation = 0
+        # the warm start on S_train first: the reference of the instability scores; padding is
+        # inactive, so P_0 shares its fingerprint and gets it as a cache hit
+        self.reference = self.evaluation([warm], generation=0, count=False)[0].record
         self.population = [self._individual(pad(warm, self.rng, self.config.max_size))
                            for _ in range(self.config.population)]
         self.evaluate(self.population)
@@ -418,17 +478,18 @@ class Evolution:
         """Eval (Alg. 1): fitness for each individual, through the cache and the backend."""
         outcomes = self.evaluation(individuals, generation=self.generation,
                                    on_item=self._on_item)
-        usable = []
         for ind, o in zip(individuals, outcomes, strict=True):
             self._assign(ind, o.key, o.record)
             self._counts.add(o)
-            if finite_scores(o.record, self.config.objective_names):
-                usable.append(ind)
-        self.front.update(usable)
+        self.front.update([ind for ind in individuals if self.usable(ind)])
 
-    def _assign(self, ind: Any, key: str, record: Any) -> None:
-        ind.key, ind.record = key, record
-        ind.fitness.values = objective_values(record, self.config.objectives)
+    def usable(self, ind: Any) -> bool:
+        """OK with finite objective scores: the only individuals a front may hold."""
+        return finite_scores(ind.record, self.config.objective_names)
+
+    def _assign(self, ind: Any, key: str, record: EvalResult) -> None:
+        ind.key, ind.record = key, with_instability(record, self.reference)
+        ind.fitness.values = objective_values(ind.record, self.config.objectives)
 
     def _on_item(self, outcome: Outcome) -> None:
         for cb in self.callbacks:
@@ -440,11 +501,16 @@ class Evolution:
         record = {"gen": self.generation, "evals": c.evals, "cache_hits": c.cache_hits,
                   "invalid": c.invalid, "hurdle": c.hurdle, "failed": c.failed,
                   "cpu_s": round(c.cpu_s, 3), "total_evals": self.evaluations,
-                  "front": len(self.front),
-                  **self.stats.compile(self.population + self.offspring)}
+                  "front": len(self.front), **self._stats()}
         self.logbook.record(**record)
         for cb in self.callbacks:
             cb.on_generation(self, record)
+
+    def _stats(self) -> dict[str, Any]:
+        alive = [ind for ind in self.population + self.offspring if self.usable(ind)]
+        if alive:
+            return self.stats.compile(alive)
+        return dict.fromkeys(self.stats.fields)
 
     def restore(self, *, resumable: bool = True) -> None:
         """Load the last finished generation from the store (no-op for a fresh store)."""
@@ -452,6 +518,7 @@ class Evolution:
         if g is None:
             return
         self.generation = g
+        self.reference = self._reference()
         self.population = [self.individual(m) for m in self.store.members(g, "population")]
         self.offspring = [self.individual(m) for m in self.store.members(g, "offspring")]
         front = [self.individual(m) for m in self.store.members(g, "front")]
@@ -465,6 +532,15 @@ class Evolution:
         for row in self.store.logbook():
             self.logbook.record(**row)
         self.evaluations = sum(row["evals"] for row in self.store.logbook())
+
+    def _reference(self) -> EvalResult | None:
+        from metapg_gp.fingerprint import fingerprint
+        from metapg_gp.zoo import get_loss
+
+        digest = fingerprint(get_loss(self.config.warm_start)).digest
+        stored = None if digest is None else self.store.get_evaluation(
+            self.evaluation.spec.key(digest))
+        return None if stored is None else stored.record
 
     def individual(self, member: Member) -> Any:
         """An individual of this run from a stored checkpoint member."""

@@ -99,7 +99,12 @@ def describe_presets() -> str:
 
 
 def budget_description(budget: str, env: str) -> str:
-    """What a budget means on an env (from :mod:`metapg_gp.budgets`); empty if unknown."""
+    """What a budget means on an env (from :mod:`metapg_gp.budgets`); empty if unknown.
+
+    Args:
+        budget: Budget name.
+        env: Env name.
+    """
     try:
         from metapg_gp.budgets import get_budget
         from metapg_gp.envs import get_env_spec

@@ -20,7 +20,13 @@ from typing import Any
 
 from deap import tools
 
-from metapg_gp.evolve import Callback, Evolution, EvolutionConfig, objective_values
+from metapg_gp.evolve import (
+    Callback,
+    Evolution,
+    EvolutionConfig,
+    objective_values,
+    with_instability,
+)
 from metapg_gp.graph import LossGraph
 from metapg_gp.records import EvalResult
 from metapg_gp.store import Member, Outcome, RunStore, finite_scores
@@ -63,11 +69,17 @@ class RunView:
     """
 
     def __init__(self, store: RunStore) -> None:
+        from metapg_gp.fingerprint import fingerprint
+        from metapg_gp.zoo import get_loss
+
         self.store = store
         self.evo = Evolution.open(store)
         self.config: EvolutionConfig = self.evo.config
         self.validation: dict[str, Any] | None = store.get_meta("validation")
         self.tests: list[dict[str, Any]] = store.get_meta("tests", [])
+        self.warm_start = get_loss(self.config.warm_start)
+        self._warm_digest = fingerprint(self.warm_start).digest or ""
+        self.reference = self._reference()
         self.validated: list[MemberView] = []
         self.members = self._members()
         for m in self.members:
@@ -76,7 +88,6 @@ class RunView:
                        if t["key"] == m.key else None)
                 if rec is not None:
                     m.tests[t["env"]] = rec
-        self.reference = self._reference()
 
     def _members(self) -> list[MemberView]:
         """The meta-validated front if validated (Sec. 4), else the meta-training front."""
@@ -100,27 +111,38 @@ class RunView:
         return [MemberView(i, ind.key, ind, ind.record, ind.validation)
                 for i, ind in enumerate(front)]
 
-    def phase_record(self, fingerprint: str, phase: str, env: str | None = None,
-                     seeds: Sequence[int] | None = None) -> EvalResult | None:
-        """The record of ``fingerprint`` in a phase (validation seeds by default)."""
-        if seeds is None:
-            if self.validation is None:
-                return None
-            seeds = self.validation["seeds"]
+    def _stored(self, fingerprint: str, phase: str, env: str | None,
+                seeds: Sequence[int] | None) -> EvalResult | None:
         spec = self.config.eval_spec(phase=phase, env=env, seeds=seeds)
         stored = self.store.get_evaluation(spec.key(fingerprint))
         return None if stored is None else stored.record
 
-    def _reference(self) -> MemberView | None:
-        from metapg_gp.fingerprint import fingerprint
-        from metapg_gp.zoo import get_loss
+    def phase_record(self, fingerprint: str, phase: str, env: str | None = None,
+                     seeds: Sequence[int] | None = None) -> EvalResult | None:
+        """The record of ``fingerprint`` in a phase, with its instability against the warm
+        start's record of the same phase, env and seeds.
 
-        graph = get_loss(self.config.warm_start)
-        fp = fingerprint(graph)
-        stored = self.store.get_evaluation(self.config.eval_spec().key(fp.digest or ""))
+        Args:
+            fingerprint: Gradient digest.
+            phase: ``validate`` or ``test``.
+            env: Env (default: the training env).
+            seeds: Seeds (default: the validation seeds used).
+        """
+        if seeds is None:
+            if self.validation is None:
+                return None
+            seeds = self.validation["seeds"]
+        rec = self._stored(fingerprint, phase, env, seeds)
+        if rec is None:
+            return None
+        return with_instability(rec, self._stored(self._warm_digest, phase, env, seeds))
+
+    def _reference(self) -> MemberView | None:
+        stored = self.store.get_evaluation(self.config.eval_spec().key(self._warm_digest))
         if stored is None:
             return None
-        ref = MemberView(-1, stored.key, graph, stored.record)
+        ref = MemberView(-1, stored.key, self.warm_start,
+                         with_instability(stored.record, stored.record))
         ref.validation = self.phase_record(ref.fingerprint, "validate")
         return ref
 
@@ -246,7 +268,12 @@ def _json_safe(x: Any) -> Any:
 
 
 def write_logbook_csv(store: RunStore, path: Path | None = None) -> Path:
-    """``logbook.csv``: one row per generation (counts, CPU-seconds, best and mean scores)."""
+    """``logbook.csv``: one row per generation (counts, CPU-seconds, best and mean scores).
+
+    Args:
+        store: The run store.
+        path: Output file (default: in the run directory).
+    """
     rows = store.logbook()
     path = path or store.run_dir / "logbook.csv"
     header: list[str] = []
@@ -266,7 +293,12 @@ def export_run(run_dir: str | Path) -> list[Path]:
 
 
 def write_pareto(view: RunView, path: Path | None = None) -> Path:
-    """``pareto.json`` (see :func:`pareto_data`)."""
+    """``pareto.json`` (see :func:`pareto_data`).
+
+    Args:
+        view: The run.
+        path: Output file (default: in the run directory).
+    """
     path = path or view.store.run_dir / "pareto.json"
     path.write_text(json.dumps(_json_safe(pareto_data(view)), indent=1) + "\n")
     return path
@@ -296,25 +328,25 @@ def _table(view: RunView) -> str:
              f"S_train {list(c.train_seeds)}" +
              (f"  S_valid {view.validation['seeds']}" if view.validation else "  not validated")]
     ref = view.reference
-    validated = view.validation is not None
-    head = ["#", "fingerprint", *[f"train {n}" for n in names]]
-    if validated:
-        head += [f"valid {n}" for n in names]
-    inst = sorted({k for m in view.members for k in (m.validation or m.train).scores
-                   if k.startswith("instability_")})
-    head += [f"{k.replace('instability', 'instab')} (vs SAC)" for k in inst] + ["role"]
+    phases: list[tuple[str, Any]] = [("train", lambda m: m.train)]
+    if view.validation is not None:
+        phases.append(("valid", lambda m: m.validation))
+    inst = [k for k in ("instability_perf", "instability_gen")
+            if any(k in (m.validation or m.train).scores for m in view.members)]
+    head = ["#", "fingerprint", *[f"{p} {n}" for p, _ in phases for n in names],
+            *[f"{k.replace('instability', 'instab')} (σ/σ_SAC)" for k in inst], "role"]
     rows = []
     for m in ([ref] if ref is not None else []) + view.members:
-        row = ["SAC" if m is ref else str(m.index), m.fingerprint[:10],
-               *[_fmt(m.train.scores.get(n)) for n in names]]
-        if validated:
-            row += [_fmt((m.validation.scores if m.validation else {}).get(n)) for n in names]
-        rec, ref_rec = m.validation or m.train, (ref.validation or ref.train) if ref else None
-        for k in inst:
-            v, r = rec.scores.get(k), ref_rec.scores.get(k) if ref_rec else None
-            delta = f" ({v - r:+.3f})" if m is not ref and isinstance(v, float) and \
-                isinstance(r, float) else ""
-            row.append(_fmt(v) + delta)
+        row = ["SAC" if m is ref else str(m.index), m.fingerprint[:10]]
+        for _, pick in phases:  # scores, and the change against SAC in the same phase
+            rec, ref_rec = pick(m), pick(ref) if ref is not None else None
+            for n in names:
+                v = rec.scores.get(n) if rec is not None else None
+                r = ref_rec.scores.get(n) if ref_rec is not None else None
+                delta = (f" ({v - r:+.3f})" if m is not ref and isinstance(v, float) and
+                         isinstance(r, float) and math.isfinite(v - r) else "")
+                row.append(_fmt(v) + delta)
+        row += [_fmt((m.validation or m.train).scores.get(k)) for k in inst]
         row.append("warm start" if m is ref else ", ".join(view.roles(m)))
         rows.append(row)
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
@@ -340,7 +372,12 @@ def _figure(ncols: int, width: float = 5.0) -> Any:
 
 def plot_population(view: RunView, path: Path) -> Path:
     """Population plot: every evaluated graph, the final population, the front and SAC on
-    meta-train scores, and the validated members on meta-validation scores if present."""
+    meta-train scores, and the validated members on meta-validation scores if present.
+
+    Args:
+        view: The run.
+        path: Output PNG.
+    """
     names = view.names[:2] if len(view.names) > 1 else (view.names[0], view.names[0])
     panels = [("meta-train", lambda m: m.train)]
     if view.validation:
@@ -382,8 +419,12 @@ def plot_population(view: RunView, path: Path) -> Path:
 def plot_perturbation(view: RunView, path: Path) -> Path | str:
     """Per-config returns of the best performer, best generalizer and SAC (Sec. 4.3 figures).
 
-    Returns a message instead of a path when the records carry no
-    ``extra["per_config"]``.
+    Args:
+        view: The run.
+        path: Output PNG.
+
+    Returns:
+        The path, or a message when the records carry no ``extra["per_config"]``.
     """
     chosen = [(r, view.best(r)) for r in ROLES] + [("SAC (warm start)", view.reference)]
     curves = []

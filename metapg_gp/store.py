@@ -52,7 +52,15 @@ def graph_hash(graph_json: str) -> str:
 
 def eval_key(fingerprint: str, env: str, seeds: Sequence[int], budget: str,
              evaluator: str) -> str:
-    """Cache key of one evaluation (paper Sec. 3.3, "Hashing")."""
+    """Cache key of one evaluation (paper Sec. 3.3, "Hashing").
+
+    Args:
+        fingerprint: Gradient digest (App. B).
+        env: Env name.
+        seeds: The seed set.
+        budget: Budget name.
+        evaluator: Evaluator signature (import path and options).
+    """
     return f"{fingerprint}|{env}|{','.join(map(str, seeds))}|{budget}|{evaluator}"
 
 
@@ -135,6 +143,10 @@ class RunStore:
     def create(cls, run_dir: str | Path, config: dict[str, Any]) -> RunStore:
         """A new store in ``run_dir`` (created if needed) holding ``config``.
 
+        Args:
+            run_dir: The run directory.
+            config: The run config (JSON-able).
+
         Raises:
             StoreError: when ``run_dir`` already holds a run.
         """
@@ -206,7 +218,20 @@ class RunStore:
     def put_evaluation(self, key: str, record: EvalResult, *, graph_json: str, env: str,
                        seeds: Sequence[int], budget: str, evaluator: str, phase: str,
                        generation: int, source: str) -> None:
-        """Commit one evaluation now (its own transaction); an existing key is kept."""
+        """Commit one evaluation now (its own transaction); an existing key is kept.
+
+        Args:
+            key: Cache key.
+            record: The record.
+            graph_json: The graph evaluated.
+            env: Env name.
+            seeds: Seed set.
+            budget: Budget name.
+            evaluator: Evaluator signature.
+            phase: ``train``, ``validate`` or ``test``.
+            generation: Generation of the batch that produced it.
+            source: ``evaluated``, ``invalid`` or ``imported``.
+        """
         h = self._put_graph(graph_json)
         self.db.execute(
             "INSERT OR IGNORE INTO evaluations VALUES "
@@ -263,7 +288,14 @@ class RunStore:
     # ------------------------------------------------------------------ checkpoints
     def save_generation(self, generation: int, roles: dict[str, Sequence[Member]],
                         rng_state: str | None, log_record: dict[str, Any]) -> None:
-        """Atomically write one finished generation (population, offspring, front, ...)."""
+        """Atomically write one finished generation.
+
+        Args:
+            generation: Generation index.
+            roles: Members by role (``population``, ``offspring``, ``front``).
+            rng_state: :func:`rng_state_to_json` after the generation (None for merges).
+            log_record: The generation's logbook row.
+        """
         with self.transaction():
             self.db.execute("DELETE FROM individuals WHERE generation=?", (generation,))
             for role, members in roles.items():
@@ -308,7 +340,12 @@ class _Transaction:
 
 
 def finite_scores(record: EvalResult, names: Sequence[str]) -> bool:
-    """Whether ``record`` is OK and every named score is present and finite."""
+    """Whether ``record`` is OK and every named score is present and finite.
+
+    Args:
+        record: An evaluation record.
+        names: Score names (the objectives).
+    """
     return (not record.status.failed and
             all(isinstance(record.scores.get(n), (int, float)) and
                 math.isfinite(record.scores[n]) for n in names))
@@ -399,6 +436,8 @@ class CachedEvaluation:
         self.spec, self.store, self.map, self.evaluate = spec, store, map, evaluate
         self._cache_dirs = list(cache_from)
         self._caches: list[RunStore] | None = None
+        self._generation: int | None = None
+        self._counted: set[str] = set()  # keys counted as evaluations in this generation
 
     @property
     def cache_from(self) -> list[RunStore]:
@@ -417,8 +456,9 @@ class CachedEvaluation:
     def _lookup(self, key: str, generation: int) -> Outcome | None:
         stored = self.store.get_evaluation(key)
         if stored is not None:
+            # trained for this generation (before a crash) and not yet counted in it
             fresh = (stored.source == "evaluated" and stored.phase == self.spec.phase
-                     and stored.generation == generation)
+                     and stored.generation == generation and key not in self._counted)
             return Outcome(key, stored.record, "evaluated" if fresh else "cache")
         for other in self.cache_from:
             found = other.get_evaluation(key)
@@ -428,16 +468,21 @@ class CachedEvaluation:
         return None
 
     def __call__(self, graphs: Sequence[Any], *, generation: int = 0,
-                 on_item: Callable[[Outcome], None] | None = None) -> list[Outcome]:
+                 on_item: Callable[[Outcome], None] | None = None,
+                 count: bool = True) -> list[Outcome]:
         """Outcomes of ``graphs`` in order.
 
         Args:
             graphs: Loss graphs.
             generation: The generation the batch belongs to (0 in the phases).
             on_item: Called once per graph when its outcome is known.
+            count: Whether this batch's evaluations count in the generation (False for a
+                look-up such as the warm-start reference, which a later batch counts).
         """
         from metapg_gp.fingerprint import fingerprint
 
+        if generation != self._generation:
+            self._generation, self._counted = generation, set()
         s = self.spec
         out: list[Outcome | None] = [None] * len(graphs)
         first: dict[str, int] = {}
@@ -446,6 +491,8 @@ class CachedEvaluation:
 
         def known(pos: int, outcome: Outcome) -> None:
             out[pos] = outcome
+            if count and outcome.source == "evaluated":
+                self._counted.add(outcome.key)
             if on_item is not None:
                 on_item(outcome)
 

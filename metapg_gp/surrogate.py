@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from metapg_gp.fitness import summarize
 from metapg_gp.graph import LossGraph
 from metapg_gp.records import EvalResult, Status
 
@@ -90,7 +91,8 @@ def _per_config(spec_grids: dict[str, tuple[float, ...]], train: dict[str, float
 
 
 def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "quick", *,
-             kappa: float = 1.0, hurdle: bool = True, device: str = "cpu") -> EvalResult:
+             kappa: float = 1.0, hurdle: bool = True, device: str = "cpu",
+             reference_std: tuple[float, float] | None = None) -> EvalResult:
     """Surrogate fitness with the contract of ``metapg_gp.evaluate.evaluate``; never raises.
 
     Args:
@@ -101,6 +103,7 @@ def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "qu
         kappa: Stability penalty of the adjusted scores, mean - kappa * std (paper Eq. 3).
         hurdle: Stop after the first seed below :data:`HURDLE_THRESHOLD` (paper Sec. 3.3).
         device: Ignored.
+        reference_std: The warm start's (f_perf, f_gen) stds; adds ``instability_*``.
     """
     del device
     from metapg_gp.envs import get_env_spec
@@ -142,12 +145,7 @@ def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "qu
                               per_seed={"f_perf": perfs, "f_gen": gens},
                               error=f"hurdle: f_perf {perfs[0]:.3f} < {HURDLE_THRESHOLD}",
                               wall_time=time.perf_counter() - start, **common)
-    scores: dict[str, float] = {}
-    for name, xs in (("perf", perfs), ("gen", gens)):
-        mean, std = float(np.mean(xs)), float(np.std(xs))
-        scores.update({f"f_{name}": round(mean, 6), f"f_{name}_std": round(std, 6),
-                       f"f_{name}_adj": round(mean - kappa * std, 6),
-                       f"instability_{name}": round(std, 6)})
+    scores = summarize(perfs, gens, kappa=kappa, reference_std=reference_std)
     if active_ops & NAN_OPS or digest[-1] in NAN_DIGEST_ENDS:
         scores["f_gen"] = scores["f_gen_adj"] = math.nan
     return EvalResult(fingerprint=digest, status=Status.OK, scores=scores,
@@ -159,7 +157,8 @@ def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "qu
 
 
 def slow_evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "quick", *,
-                  kappa: float = 1.0, hurdle: bool = True, device: str = "cpu") -> EvalResult:
+                  kappa: float = 1.0, hurdle: bool = True, device: str = "cpu",
+                  reference_std: tuple[float, float] | None = None) -> EvalResult:
     """:func:`evaluate` after sleeping :data:`SLOW_SECONDS` (for kill-and-resume tests).
 
     Args:
@@ -170,6 +169,8 @@ def slow_evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str 
         kappa: See :func:`evaluate`.
         hurdle: See :func:`evaluate`.
         device: See :func:`evaluate`.
+        reference_std: See :func:`evaluate`.
     """
     time.sleep(SLOW_SECONDS)
-    return evaluate(graph, env, seeds, budget, kappa=kappa, hurdle=hurdle, device=device)
+    return evaluate(graph, env, seeds, budget, kappa=kappa, hurdle=hurdle, device=device,
+                    reference_std=reference_std)

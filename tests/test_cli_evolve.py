@@ -125,11 +125,14 @@ def test_process_backend_matches_serial(tmp_path: Path) -> None:
 
 
 def _store_state(db: Path) -> tuple[int, dict[int, int]]:
+    """Last finished generation and evaluations per generation (-1, {} while being created)."""
     con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
     try:
         last = con.execute("SELECT MAX(generation) FROM generations").fetchone()[0]
         counts = dict(con.execute("SELECT generation, COUNT(*) FROM evaluations WHERE "
                                   "source='evaluated' GROUP BY generation").fetchall())
+    except sqlite3.OperationalError:  # the driver has not created the tables yet
+        return -1, {}
     finally:
         con.close()
     return (-1 if last is None else last), counts

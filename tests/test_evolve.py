@@ -22,6 +22,7 @@ from metapg_gp.evolve import (
     next_generation,
     objective_values,
     rank_and_select,
+    with_instability,
 )
 from metapg_gp.graph import LossGraph, Node
 from metapg_gp.phases import merge, meta_test, validate
@@ -112,6 +113,19 @@ def test_objective_values_never_non_finite() -> None:
     assert objective_values(failed, objs) == (0.0, WORST_MINIMIZED)
 
 
+def test_instability_against_the_warm_start() -> None:
+    ref = EvalResult(fingerprint="w", status=Status.OK,
+                     scores={"f_perf_std": 0.1, "f_gen_std": 0.2},
+                     per_seed={"f_perf": [0.4, 0.6], "f_gen": [0.2, 0.6]})
+    rec = EvalResult(fingerprint="x", status=Status.OK, scores={"f_perf_adj": 0.3},
+                     per_seed={"f_perf": [0.1, 0.5], "f_gen": [0.5, 0.5]})
+    out = with_instability(rec, ref)
+    assert out.scores["instability_perf"] == pytest.approx(2.0)
+    assert out.scores["instability_gen"] == 0.0 and "instability_perf" not in rec.scores
+    assert with_instability(ref, ref).scores["instability_gen"] == pytest.approx(1.0)
+    assert with_instability(EvalResult.failure(Status.ERROR, "x"), ref).scores == {}
+
+
 def test_config_round_trip_and_checks() -> None:
     c = config(objectives=(("f_perf_adj", 1.0), ("f_gen_adj", 1.0), ("instability_gen", -1.0)))
     assert EvolutionConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
@@ -166,6 +180,9 @@ def test_whole_evolution_with_surrogate(run_dir) -> None:
     with RunStore.open(d) as store:
         recs = [ev.record for ev in store.evaluations("train")]
         assert store.count_evaluations() == len(recs)
+        trained = [ev for ev in store.evaluations("train") if ev.source == "evaluated"]
+        assert sum(r["evals"] for r in store.logbook()) == len(trained)  # each counted once
+        assert all(r["cpu_s"] >= 0 for r in store.logbook())
         statuses = {r.status for r in recs}
         # every failure path of the loop ran: hurdle, rule-based error, no learning signal
         # (rejected by the fingerprint without training) and an OK record with a NaN score
@@ -195,6 +212,7 @@ def test_show_plot_and_phases(run_dir, tmp_path) -> None:
     d, result = run_dir
     text = show_run(d)
     assert "SAC" in text and "best-performer" in text and "L_" in text
+    assert "instab_perf (σ/σ_SAC)" in text
     lines = plot_run(d)
     assert (d / "population.png").stat().st_size > 0 and (d / "perturbation.png").exists()
     assert len(lines) == 2
@@ -249,6 +267,8 @@ def test_same_seed_same_run_and_three_objectives() -> None:
     three = Evolution(config(objectives=(("f_perf_adj", 1.0), ("f_gen_adj", 1.0),
                                          ("instability_perf", -1.0)))).run()
     assert all(len(i.fitness.values) == 3 for i in three.front)
+    assert three.front and all(math.isfinite(i.record.scores["instability_perf"])
+                               for i in three.front)
     assert "best_instability_perf" in three.logbook[0]
 
 
@@ -299,3 +319,20 @@ def test_export_run_rewrites_outputs(run_dir) -> None:
     d, _ = run_dir
     paths = export_run(d)
     assert [p.name for p in paths] == ["pareto.json", "logbook.csv"]
+
+
+def no_per_config_evaluate(graph, env, seeds, budget="quick", **kw):
+    """The surrogate without per-config returns (an evaluator that does not record them)."""
+    rec = surrogate(graph, env, seeds, budget, **kw)
+    rec.extra.pop("per_config", None)
+    return rec
+
+
+def test_perturbation_plot_skipped_without_per_config(tmp_path) -> None:
+    cfg = config(population=4, generations=1, evaluator="test_evolve:no_per_config_evaluate")
+    with RunStore.create(tmp_path / "r", cfg.to_dict()) as store:
+        Evolution(cfg, store=store).run()
+    lines = plot_run(tmp_path / "r")
+    assert (tmp_path / "r" / "population.png").exists()
+    assert "skipping the perturbation plot" in lines[1]
+    assert not (tmp_path / "r" / "perturbation.png").exists()

@@ -125,6 +125,11 @@ def test_cache_invalid_duplicates_and_generations() -> None:
     assert [o.source for o in again] == ["cache", "invalid"] and len(counting.tasks) == 1
     # a re-run of generation 0 (a resume) counts its finished evaluation as an evaluation
     assert engine(padded[:1], generation=0)[0].source == "evaluated"
+    # ... once: a later batch of the same generation (Q_0 after P_0) gets a cache hit
+    assert engine(padded[:1], generation=0)[0].source == "cache"
+    fresh = CachedEvaluation(SPEC, store=store, map=counting, evaluate=run_task)
+    assert fresh(padded[:1], generation=0, count=False)[0].source == "evaluated"
+    assert fresh(padded[:1], generation=0)[0].source == "evaluated", "a look-up counts nothing"
     assert len(counting.tasks) == 1
 
 
