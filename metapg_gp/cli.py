@@ -244,6 +244,47 @@ def presets_cmd() -> None:
 
     typer.echo(describe_presets())
 
+@app.command("train")
+@user_errors
+def train_cmd(
+    loss: str = typer.Option("sac", "--loss", help="Zoo name or graph .json file."),
+    env: str = typer.Option("pendulum", "--env", help="pendulum, cartpole or walker."),
+    seeds: int = typer.Option(2, "--seeds", min=1, help="Number of seeds (0 .. N-1)."),
+    budget: str = typer.Option("quick", "--budget", help="quick or paper."),
+    engine: str = typer.Option("lockstep", "--engine", help="lockstep or sb3."),
+    kappa: float = typer.Option(1.0, "--kappa", help="Stability penalty of Eq. 3."),
+    hurdle: bool = typer.Option(False, "--hurdle/--no-hurdle", help="Run the hurdle first."),
+    plot: str | None = typer.Option(None, "--plot", help="Write the perturbation plot here."),
+) -> None:
+    """Train one loss on several seeds and print its scores (paper Eq. 1-3)."""
+    from metapg_gp.budgets import get_budget
+    from metapg_gp.envs import get_env_spec
+    from metapg_gp.evaluate import evaluate
+    from metapg_gp.zoo import get_loss
+
+    spec, plan, graph = get_env_spec(env), get_budget(budget), get_loss(loss)
+    if engine not in ("lockstep", "sb3"):
+        raise UserError(f"unknown engine {engine!r}; expected one of: lockstep, sb3")
+    typer.echo(f"{loss} on {env}, {seeds} seeds, engine {engine}; {plan.describe(spec)}")
+    result = evaluate(graph, env, range(seeds), plan, kappa=kappa, hurdle=hurdle, engine=engine)
+    if result.status.failed:
+        typer.echo(f"status {result.status.value}: {result.error}", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"{'seed':>6} {'f_perf':>8} {'f_gen':>8}")
+    for s, p, g in zip(result.seeds, result.per_seed["f_perf"], result.per_seed["f_gen"]):
+        typer.echo(f"{s:>6} {p:>8.3f} {g:>8.3f}")
+    sc = result.scores
+    typer.echo(f"{'mean':>6} {sc['f_perf']:>8.3f} {sc['f_gen']:>8.3f}")
+    typer.echo(f"{'std':>6} {sc['f_perf_std']:>8.3f} {sc['f_gen_std']:>8.3f}")
+    typer.echo(f"{'adj.':>6} {sc['f_perf_adj']:>8.3f} {sc['f_gen_adj']:>8.3f}"
+               f"   (mean - {kappa:g} std; {result.wall_time:.1f} s, budget {result.budget})")
+    if plot:
+        from metapg_gp.plots import plot_perturbations
+
+        path = plot_perturbations({loss: result}, plot, title=f"{loss} on {env}")
+        typer.echo(f"wrote {path}")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     app(args=list(sys.argv[1:] if argv is None else argv), prog_name="metapg")
