@@ -3,8 +3,8 @@
 Paper Sec. 4 "Meta-training details": population 1,000, graphs of at most 60 nodes, 10 seeds
 per phase, ~100K evaluated graphs per experiment on RWRL/Gym (Brax: population 100, 80 nodes,
 4 seeds). ``pendulum-quick`` is sized to finish within 10 minutes on 2 cores with the "quick"
-training budget and still show a front; the "quick" budget itself is defined by
-:mod:`metapg_gp.evaluate`.
+training budget and still show a front; the budgets themselves are in
+:mod:`metapg_gp.budgets`.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def _paper(env: str, label: str) -> Preset:
 
 
 PRESETS: dict[str, Preset] = {p.name: p for p in (
-    Preset(name="pendulum-quick", env="pendulum", population=8, generations=3,
+    Preset(name="pendulum-quick", env="pendulum", population=12, generations=5,
            max_evaluations=None, seeds=2, budget="quick",
            description="smoke run: a small front on Gym Pendulum in < 10 min on 2 cores"),
     _paper("pendulum", "Gym Pendulum"),
