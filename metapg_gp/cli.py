@@ -285,6 +285,39 @@ def train_cmd(
         typer.echo(f"wrote {path}")
 
 
+def _run_benchmark_script(name: str, args: list[str]) -> None:
+    """Run ``benchmarks/<name>.py`` of this checkout with ``args``."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py"
+    if not path.exists():
+        raise UserError(f"benchmark script {path} not found (benchmarks ship with the "
+                        "source checkout, not the wheel)")
+    spec = importlib.util.spec_from_file_location(f"metapg_bench_{name}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.main(args)
+
+
+_PASS_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+@bench_app.command("trainer", context_settings=_PASS_ARGS)
+@user_errors
+def bench_trainer_cmd(ctx: typer.Context) -> None:
+    """Updates/s of SB3 SAC, EvolvedSAC and the lockstep trainer (args go to the script)."""
+    _run_benchmark_script("bench_trainer", list(ctx.args))
+
+
+@bench_app.command("evaluate", context_settings=_PASS_ARGS)
+@user_errors
+def bench_evaluate_cmd(ctx: typer.Context) -> None:
+    """One paper-budget Pendulum evaluation, lockstep vs SB3 (args go to the script)."""
+    _run_benchmark_script("bench_evaluate", list(ctx.args))
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point."""
     app(args=list(sys.argv[1:] if argv is None else argv), prog_name="metapg")
