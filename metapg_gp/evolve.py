@@ -20,7 +20,7 @@ from deap import base, creator, tools
 
 from metapg_gp.backends import DEFAULT_EVALUATOR, Backend, SerialBackend, run_task
 from metapg_gp.fitness import instability
-from metapg_gp.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph
+from metapg_gp.graph import DEFAULT_MAX_SIZE, LossGraph
 from metapg_gp.mutation import mutate
 from metapg_gp.records import WORST_FITNESS, EvalResult, Status
 from metapg_gp.store import (
@@ -37,7 +37,6 @@ from metapg_gp.store import (
 DEFAULT_OBJECTIVES: tuple[tuple[str, float], ...] = (("f_perf_adj", 1.0), ("f_gen_adj", 1.0))
 WORST_MINIMIZED = 1e15  # above any instability sigma / sigma_WS (fitness.instability caps at 1e12x)
 VALIDATION_SEED_BASE, TEST_SEED_BASE = 1000, 2000
-MUTATION_TRIES = 10
 LOG_COUNTS = ("gen", "evals", "cache_hits", "invalid", "hurdle", "failed", "cpu_s",
               "total_evals", "front")
 
@@ -463,13 +462,7 @@ class Evolution:
                                name=graph.name)
 
     def _mutate(self, parent: Any) -> Any:
-        child = parent
-        for _ in range(MUTATION_TRIES):
-            try:
-                child = mutate(parent, self.rng)
-                break
-            except GraphError:  # an invalid mutant is a rejected draw; draw again
-                continue
+        child = mutate(parent, self.rng)  # a consistent mutant, or the parent (App. B)
         if child is parent or not isinstance(child, self.Individual):
             child = self._individual(child)
         return child

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import subprocess
 import sys
@@ -95,9 +96,12 @@ def test_cli_train_beats_a_random_policy() -> None:
 
     raw = evaluate_policy_grid(random_policy, spec, [spec.config()], 4, [0, 1], n_policies=2)
     random_perf = float(spec.normalize(raw).mean())
+    # One intra-op thread: on a loaded 2-core machine OpenMP spin-waits can slow 2 threads
+    # down by 10x; the result does not depend on the thread count.
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-m", "metapg_gp.cli", "train", "--loss", "sac",
                            "--env", "pendulum", "--seeds", "2", "--budget", "quick"],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr
     mean = re.search(r"^\s+mean\s+([\d.]+)\s+([\d.]+)", proc.stdout, re.M)
     assert mean, proc.stdout
