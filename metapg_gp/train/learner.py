@@ -1,0 +1,140 @@
+"""One lockstep gradient step for N seeds of one loss graph (DESIGN.md "Compile and train").
+
+The order inside an update is SB3 SAC's, as in :class:`metapg_gp.train.sb3.EvolvedSAC`:
+critic loss -> critic Adam step -> policy loss with the updated critics -> actor Adam step ->
+Polyak update of the targets (``torch._foreach_lerp_``). Both passes get the same noise.
+
+A seed whose loss is non-finite is frozen: from that step on its gradients are zeroed and its
+Adam moments are zero, so its parameters stop changing; the other seeds are independent
+slices of every batched matmul and elementwise kernel and are not affected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from metapg_gp.compile import CompiledLoss
+from metapg_gp.config import SACHyperparams
+from metapg_gp.nets import LossInputs, squash_sample
+from metapg_gp.train.optim import StackedAdam
+from metapg_gp.train.stacked import StackedNetworks, StackedParams, detached
+
+
+def _grads(loss: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
+    """Per-seed gradients of the per-seed losses ``[N]`` (zeros where a parameter is unused)."""
+    if not loss.requires_grad:
+        return [torch.zeros_like(p) for p in params]
+    return list(torch.autograd.grad(loss.sum(), params, allow_unused=True,
+                                    materialize_grads=True))
+
+
+class LockstepLearner:
+    """Stacked parameters, optimizers and the update of N seeds.
+
+    Args:
+        loss: The compiled loss graph.
+        params: Stacked parameters (see :class:`~metapg_gp.train.stacked.StackedParams`).
+        hp: Hyperparameters (``learning_rate``, ``tau`` are used here).
+    """
+
+    def __init__(self, loss: CompiledLoss, params: StackedParams, hp: SACHyperparams) -> None:
+        self.loss = loss
+        self.params = params
+        self.tau = hp.tau
+        self.n_seeds = params.n_seeds
+        K, A = params.n_critics, params.act_dim
+        self.critic_opt = StackedAdam(params.critic, lr=hp.learning_rate)
+        self.actor_opt = StackedAdam(params.actor, lr=hp.learning_rate)
+        target = detached(params.target)
+        # Critic pass: only the critics record gradients; policy pass: only the actor.
+        self._critic_nets = StackedNetworks(detached(params.actor), params.critic, target, K, A)
+        self._policy_nets = StackedNetworks(params.actor, detached(params.critic), target, K, A)
+        self._act_nets = StackedNetworks(detached(params.actor), [], [], K, A)
+        self._target = target
+        self._critic_alias = detached(params.critic)
+        self.frozen = torch.zeros(self.n_seeds, dtype=torch.bool)
+        self.any_frozen = False
+        self.messages = [""] * self.n_seeds
+        self.updates = 0
+
+    # ------------------------------------------------------------------ update
+    def update(self, batch: LossInputs, noise: Tensor) -> Tensor:
+        """One gradient step for all seeds; returns the per-seed finite flags ``[N]`` (bool).
+
+        Args:
+            batch: Minibatch ``[N, B, d]`` per field.
+            noise: ``[N, n_noise, B, A]``, used by both passes.
+        """
+        critic_loss = self.loss.critic_loss(self._critic_nets, batch, noise)
+        grads = _grads(critic_loss, self.params.critic)
+        ok = torch.isfinite(critic_loss)
+        self._mask(ok, grads, self.params.n_critics)
+        self.critic_opt.step(grads)
+
+        policy_loss = self.loss.policy_loss(self._policy_nets, batch, noise)
+        grads = _grads(policy_loss, self.params.actor)
+        ok &= torch.isfinite(policy_loss)
+        self._mask(ok, grads, 1)
+        self.actor_opt.step(grads)
+
+        torch._foreach_lerp_(self._target, self._critic_alias, self.tau)
+        self.updates += 1
+        return ok
+
+    def _mask(self, ok: Tensor, grads: list[Tensor], per_seed: int) -> None:
+        """Freeze seeds that are not ok and zero the gradients of all frozen seeds."""
+        if not self.any_frozen and bool(ok.all()):
+            return
+        new = ~ok.cpu() & ~self.frozen
+        if bool(new.any()):
+            what = "critic" if per_seed > 1 else "policy"
+            self.freeze(new, f"non-finite {what} loss at update {self.updates + 1}")
+        rows = self.frozen.repeat_interleave(per_seed).to(grads[0].device)
+        for g in grads:
+            g[rows] = 0.0
+
+    @torch.no_grad()
+    def freeze(self, seeds: Tensor, message: str) -> None:
+        """Freeze seeds (bool mask ``[N]``): zero their Adam moments; later grads are zeroed.
+
+        Args:
+            seeds: Which seeds to freeze (already frozen ones keep their first message).
+            message: Why, recorded per newly frozen seed.
+        """
+        for i in torch.nonzero(seeds & ~self.frozen).flatten().tolist():
+            self.messages[i] = message
+        self.frozen |= seeds
+        self.any_frozen = bool(self.frozen.any())
+        for opt, per_seed in ((self.critic_opt, self.params.n_critics), (self.actor_opt, 1)):
+            rows = self.frozen.repeat_interleave(per_seed).to(opt.params[0].device)
+            opt.zero_rows([rows] * len(opt.params))
+
+    def sweep_tiny_moments(self) -> None:
+        """Adam moments below 1e-30 to zero (:meth:`StackedAdam.sweep_tiny`)."""
+        self.critic_opt.sweep_tiny()
+        self.actor_opt.sweep_tiny()
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def act(self, obs: Tensor, noise: Tensor | None = None) -> Tensor:
+        """Actions in [-1, 1] for states ``[N, M, S]``: ``tanh(mean)`` when ``noise`` is None
+        (deterministic), else the squashed reparameterized sample (SB3's exploration)."""
+        dist = self._act_nets.policy(obs)
+        action = torch.tanh(dist.mean) if noise is None else squash_sample(dist, noise)[0]
+        if self.any_frozen:  # a frozen seed may hold non-finite parameters: act neutrally
+            action[self.frozen.to(action.device)] = 0.0
+        return action
+
+    @torch.no_grad()
+    def finite_seeds(self) -> Tensor:
+        """Per-seed flag ``[N]``: all of the seed's parameters are finite."""
+        N = self.n_seeds
+        flags = torch.ones(N, dtype=torch.bool, device=self.params.actor[0].device)
+        for group in (self.params.actor, self.params.critic, self.params.target):
+            for t in group:
+                flags &= torch.isfinite(t.reshape(N, -1)).all(dim=1)
+        return flags.cpu()
+

@@ -1,0 +1,345 @@
+"""Lockstep trainer: N seeds of one loss graph trained at once in one process (DESIGN.md
+"Compile and train"; the paper trains every candidate loss on several seeds, Sec. 3.3).
+
+Each seed has its own environment (``make_env(seed)``), replay buffer, networks and Adam
+state, and its own random streams (init, exploration, minibatches, loss noise), so a seed's
+run does not depend on which other seeds share the process. Per environment step, as SB3's
+``SAC.learn`` with ``train_freq=1``: act (uniform random actions in the env bounds before
+``learning_starts``, then a squashed Gaussian sample rescaled to the bounds) -> step all
+environments -> store -> ``gradient_steps`` updates (see
+:class:`~metapg_gp.train.learner.LockstepLearner` for the update, which matches
+:class:`~metapg_gp.train.sb3.EvolvedSAC`'s).
+
+Updates run in the calling thread on ``threads`` intra-op threads (measured on two cores:
+one group of 10 seeds on two intra-op threads is ~40% faster than two Python worker threads
+of 5 seeds each, whose OpenMP teams and GIL hand-offs cost more than they overlap).
+Denormals are flushed (:mod:`metapg_gp.train.runtime`; Adam's moments are also swept of
+values below 1e-30 every ``sweep_every`` updates, since OpenMP threads created before the
+trainer keep their own floating-point mode), and glibc's allocator is tuned against page
+faults.
+
+A seed whose loss (or, checked every ``check_every`` updates and at the end, a parameter)
+becomes non-finite is frozen with status ``"nonfinite"``; the others train on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from metapg_gp.compile import compile_graph
+from metapg_gp.config import SACHyperparams
+from metapg_gp.graph import LossGraph
+from metapg_gp.train import runtime
+from metapg_gp.train.buffer import StackedReplayBuffer
+from metapg_gp.train.learner import LockstepLearner
+from metapg_gp.train.mlp import mlp_forward
+from metapg_gp.train.stacked import StackedParams
+from metapg_gp.zoo import get_loss
+
+STATUS_OK = "ok"
+STATUS_NONFINITE = "nonfinite"
+
+
+class StackedPolicy:
+    """Deterministic policies of N seeds, batched: ``act(obs[N, M, S]) -> [N, M, A]``.
+
+    Actions are ``tanh(mu(s))`` in [-1, 1] (SB3's ``predict(deterministic=True)`` before
+    rescaling); :meth:`to_env` rescales them to the environment's bounds.
+
+    Args:
+        actor: Stacked actor layers (copied).
+        act_dim: A.
+        low: Lower action bounds of the environment ``[A]``.
+        high: Upper action bounds ``[A]``.
+    """
+
+    def __init__(self, actor: Sequence[Tensor], act_dim: int, low: np.ndarray,
+                 high: np.ndarray) -> None:
+        self.layers = [t.detach().to("cpu", copy=True) for t in actor]
+        self.act_dim = act_dim
+        self.low = np.asarray(low, dtype=np.float32)
+        self.high = np.asarray(high, dtype=np.float32)
+
+    @property
+    def n_seeds(self) -> int:
+        return self.layers[0].shape[0]
+
+    def __call__(self, obs: np.ndarray | Tensor) -> np.ndarray | Tensor:
+        """Actions for observations ``[N, M, S]`` (or ``[N, S]``); numpy in, numpy out."""
+        x = torch.as_tensor(obs, dtype=torch.float32)
+        flat = x.dim() == 2
+        if flat:
+            x = x[:, None]
+        with torch.no_grad():
+            a = torch.tanh(mlp_forward(self.layers, x)[..., :self.act_dim])
+        if flat:
+            a = a[:, 0]
+        return a.numpy() if isinstance(obs, np.ndarray) else a
+
+    act = __call__
+
+    def to_env(self, action: np.ndarray) -> np.ndarray:
+        """Rescale [-1, 1] actions to the environment's bounds (SB3's ``unscale_action``)."""
+        return self.low + 0.5 * (action + 1.0) * (self.high - self.low)
+
+    def seed(self, i: int) -> StackedPolicy:
+        """Seed ``i`` alone, as a one-seed ``StackedPolicy``."""
+        return StackedPolicy([t[i:i + 1] for t in self.layers], self.act_dim, self.low,
+                             self.high)
+
+
+@dataclass(frozen=True)
+class LockstepResult:
+    """What a lockstep run returns.
+
+    Attributes:
+        seeds: The seeds, in order.
+        status: Per seed, ``"ok"`` or ``"nonfinite"``.
+        messages: Per seed, empty or what became non-finite when.
+        episode_returns: Per seed, the return of every finished training episode (unscaled
+            rewards): the training curve.
+        episode_ends: Per seed, the environment step (1-based) at which each episode ended.
+        policy: The deterministic policies, batched over seeds.
+        env_steps: Environment steps per seed.
+        updates: Gradient updates per seed.
+        wall_time_s: Seconds spent in :meth:`LockstepTrainer.train`.
+    """
+
+    seeds: tuple[int, ...]
+    status: tuple[str, ...]
+    messages: tuple[str, ...]
+    episode_returns: tuple[tuple[float, ...], ...]
+    episode_ends: tuple[tuple[int, ...], ...]
+    policy: StackedPolicy
+    env_steps: int
+    updates: int
+    wall_time_s: float
+
+
+def _seed_streams(seed: int) -> tuple[int, int, int]:
+    """Independent seeds for init, training (torch) and warm-up actions (numpy)."""
+    a, b, c = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(3))
+    return a, b, c
+
+
+class LockstepTrainer:
+    """Train N seeds of one loss graph together (see the module docstring).
+
+    Args:
+        graph: Loss graph, zoo name or graph JSON path.
+        make_env: ``make_env(seed) -> gymnasium.Env`` with Box observation and action spaces.
+        seeds: One seed per agent (N = its length); also seeds each env's first reset.
+        hyperparams: SAC hyperparameters (paper defaults).
+        device: Torch device of networks and buffers (CPU is the default and tested path).
+        threads: Torch intra-op threads while training (default: ``torch.get_num_threads()``);
+            restored when training returns.
+        buffer_capacity: Transitions kept per seed (default ``hyperparams.buffer_size``).
+        check_every: Updates between per-seed checks of parameter finiteness.
+        flush_denormal: Flush denormals to zero while training (see
+            :mod:`metapg_gp.train.runtime`).
+        sweep_every: Updates between sweeps of Adam moments below 1e-30 to zero (0: never).
+        tune_malloc: Raise glibc's mmap/trim thresholds for this process, so the update's
+            temporaries are not page-faulted in again every step (see
+            :mod:`metapg_gp.train.runtime`).
+    """
+
+    def __init__(self, graph: LossGraph | str, make_env: Callable[[int], gym.Env],
+                 seeds: Sequence[int], hyperparams: SACHyperparams | None = None, *,
+                 device: torch.device | str = "cpu", threads: int | None = None,
+                 buffer_capacity: int | None = None, check_every: int = 1000,
+                 flush_denormal: bool = True, sweep_every: int = 100,
+                 tune_malloc: bool = True) -> None:
+        if not seeds:
+            raise ValueError("LockstepTrainer needs at least one seed")
+        self.hp = hyperparams or SACHyperparams()
+        self.loss = compile_graph(get_loss(graph))
+        self.seeds = tuple(int(s) for s in seeds)
+        self.device = torch.device(device)
+        self.envs = [make_env(s) for s in self.seeds]
+        space, obs_space = self.envs[0].action_space, self.envs[0].observation_space
+        if not isinstance(space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
+            raise ValueError("LockstepTrainer needs Box observation and action spaces")
+        self.obs_dim = int(np.prod(obs_space.shape))
+        self.act_dim = int(np.prod(space.shape))
+        self.low = space.low.reshape(-1).astype(np.float32)
+        self.high = space.high.reshape(-1).astype(np.float32)
+        self.threads = threads or torch.get_num_threads()
+        N = len(self.seeds)
+        self.check_every = check_every
+        self.sweep_every = sweep_every
+        self.flush_denormal = flush_denormal and self.device.type == "cpu"
+        if tune_malloc and self.device.type == "cpu":
+            runtime.tune_malloc()
+        capacity = buffer_capacity or self.hp.buffer_size
+
+        hp, dev, S, A, B = self.hp, self.device, self.obs_dim, self.act_dim, self.hp.batch_size
+        streams = [_seed_streams(s) for s in self.seeds]
+        self._np_rngs = [np.random.default_rng(c) for _, _, c in streams]
+        params = StackedParams.init([torch.Generator().manual_seed(a) for a, _, _ in streams],
+                                    S, A, hidden=hp.hidden, n_critics=hp.n_critics, device=dev)
+        self.learner = LockstepLearner(self.loss, params, hp)
+        self.buffer = StackedReplayBuffer(N, capacity, S, A, B, device=dev)
+        self._gens = [torch.Generator(device=dev).manual_seed(b) for _, b, _ in streams]
+        self._noise = torch.zeros(N, self.loss.n_noise, B, A, device=dev)
+        self._act_noise = torch.zeros(N, 1, A, device=dev)
+        self._obs_t = torch.zeros(N, 1, S, device=dev)
+
+        self._obs = np.stack([self._reset(i, seed=s) for i, s in enumerate(self.seeds)])
+        self._ep_return = np.zeros(N)
+        self._episode_returns: list[list[float]] = [[] for _ in range(N)]
+        self._episode_ends: list[list[int]] = [[] for _ in range(N)]
+        self._actions = np.zeros((N, self.act_dim), dtype=np.float32)
+        self._next_obs = np.zeros_like(self._obs)
+        self._rewards = np.zeros(N, dtype=np.float32)
+        self._discounts = np.zeros(N, dtype=np.float32)
+        self.env_steps = 0
+        self.updates = 0
+        self.wall_time_s = 0.0
+
+    def _reset(self, i: int, seed: int | None = None) -> np.ndarray:
+        obs, _ = self.envs[i].reset(seed=seed)
+        return np.asarray(obs, dtype=np.float32).reshape(-1)
+
+    # ------------------------------------------------------------------ running
+    @contextlib.contextmanager
+    def _runtime(self) -> Iterator[None]:
+        prev = torch.get_num_threads()
+        torch.set_num_threads(self.threads)
+        if self.flush_denormal:
+            runtime.flush_denormal(True)
+        try:
+            yield
+        finally:
+            if self.flush_denormal:
+                runtime.flush_denormal(False)
+            torch.set_num_threads(prev)
+
+    def train(self, steps: int) -> LockstepResult:
+        """Run ``steps`` more environment steps per seed (callable repeatedly).
+
+        Returns:
+            The result so far (policies are copies taken now).
+        """
+        start = time.perf_counter()
+        hp = self.hp
+        with self._runtime():
+            for _ in range(steps):
+                if self.env_steps >= hp.learning_starts:
+                    self._act()
+                else:
+                    for i, rng in enumerate(self._np_rngs):
+                        self._actions[i] = rng.uniform(-1.0, 1.0, self.act_dim)
+                self._step_envs()
+                if self.env_steps > hp.learning_starts:  # SB3: collect one step, then train
+                    self._update(hp.gradient_steps)
+            self._check_parameters()
+        self.wall_time_s += time.perf_counter() - start
+        return self.result()
+
+    def update(self, n: int) -> None:
+        """``n`` gradient updates of every seed on the current buffers, without stepping the
+        environments (benchmarks; the buffers must hold data, e.g. after ``train``)."""
+        if self.buffer.size == 0:
+            raise RuntimeError("update() needs filled replay buffers: call train() first")
+        start = time.perf_counter()
+        with self._runtime():
+            self._update(n)
+        self.wall_time_s += time.perf_counter() - start
+
+    def _update(self, n: int) -> None:
+        for _ in range(n):
+            batch = self.buffer.sample(self._gens)
+            for k, gen in enumerate(self._gens):
+                self._noise[k].normal_(generator=gen)
+            self.learner.update(batch, self._noise)
+            self.updates += 1
+            if self.sweep_every and self.updates % self.sweep_every == 0:
+                self.learner.sweep_tiny_moments()
+            if self.updates % self.check_every == 0:
+                self._check_parameters()
+
+    def _act(self) -> None:
+        self._obs_t.copy_(torch.from_numpy(self._obs[:, None]))
+        for k, gen in enumerate(self._gens):
+            self._act_noise[k].normal_(generator=gen)
+        self._actions[:] = self.learner.act(self._obs_t, self._act_noise)[:, 0].cpu().numpy()
+
+    def _step_envs(self) -> None:
+        hp = self.hp
+        # A seed whose parameters just went non-finite is frozen at its next update; until
+        # then its (non-finite) action must not reach a simulator.
+        np.nan_to_num(self._actions, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+        env_actions = self.low + 0.5 * (self._actions + 1.0) * (self.high - self.low)
+        next_obs, rewards, discounts = self._next_obs, self._rewards, self._discounts
+        self.env_steps += 1
+        done = []
+        for i, env in enumerate(self.envs):
+            o2, r, terminated, truncated, _ = env.step(env_actions[i])
+            next_obs[i] = np.asarray(o2, dtype=np.float32).reshape(-1)
+            rewards[i] = r
+            discounts[i] = hp.gamma * (1.0 - float(terminated))
+            self._ep_return[i] += float(r)
+            if terminated or truncated:
+                self._episode_returns[i].append(float(self._ep_return[i]))
+                self._episode_ends[i].append(self.env_steps)
+                self._ep_return[i] = 0.0
+                done.append(i)
+        # s_next is the true last observation of an episode (SB3's terminal_observation).
+        self.buffer.add(self._obs, self._actions, hp.reward_scale * rewards, next_obs, discounts)
+        self._obs[:] = next_obs
+        for i in done:
+            self._obs[i] = self._reset(i)
+
+    def _check_parameters(self) -> None:
+        bad = ~self.learner.finite_seeds() & ~self.learner.frozen
+        if bool(bad.any()):
+            self.learner.freeze(bad, f"non-finite parameters (found at update {self.updates})")
+
+    # ------------------------------------------------------------------ results
+    @property
+    def status(self) -> tuple[str, ...]:
+        return tuple(STATUS_NONFINITE if f else STATUS_OK for f in self.learner.frozen.tolist())
+
+    def policy(self) -> StackedPolicy:
+        """Copies of the current deterministic policies of all seeds."""
+        return StackedPolicy(self.learner.params.actor, self.act_dim, self.low, self.high)
+
+    def result(self) -> LockstepResult:
+        return LockstepResult(
+            seeds=self.seeds, status=self.status,
+            messages=tuple(self.learner.messages),
+            episode_returns=tuple(tuple(r) for r in self._episode_returns),
+            episode_ends=tuple(tuple(e) for e in self._episode_ends),
+            policy=self.policy(), env_steps=self.env_steps, updates=self.updates,
+            wall_time_s=self.wall_time_s)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def train_lockstep(graph: LossGraph | str, make_env: Callable[[int], gym.Env],
+                   seeds: Sequence[int], hyperparams: SACHyperparams | None = None,
+                   total_steps: int = 100_000, device: torch.device | str = "cpu",
+                   **kwargs: object) -> LockstepResult:
+    """Train ``len(seeds)`` agents of one loss graph in lockstep for ``total_steps`` env
+    steps each (the budget); see :class:`LockstepTrainer` for the other arguments.
+
+    The replay buffer holds ``min(buffer_size, total_steps)`` transitions per seed (the same
+    as SB3's for this budget, with less memory).
+    """
+    hp = hyperparams or SACHyperparams()
+    kwargs.setdefault("buffer_capacity", min(hp.buffer_size, total_steps))
+    trainer = LockstepTrainer(graph, make_env, seeds, hp, device=device, **kwargs)  # type: ignore[arg-type]
+    try:
+        return trainer.train(total_steps)
+    finally:
+        trainer.close()
