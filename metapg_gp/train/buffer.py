@@ -36,7 +36,8 @@ class StackedReplayBuffer:
         S, A = obs_dim, act_dim
         self.n_seeds, self.capacity, self.batch_size = n_seeds, capacity, batch_size
         self.width = 2 * S + A + 2
-        self.data = torch.zeros(n_seeds * capacity, self.width, device=device)
+        # empty, not zeros: rows past ``size`` are never read, and untouched pages cost no RAM
+        self.data = torch.empty(n_seeds * capacity, self.width, device=device)
         self.pos = 0
         self.size = 0
         self._row = np.zeros((n_seeds, self.width), dtype=np.float32)

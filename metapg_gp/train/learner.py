@@ -4,9 +4,10 @@ The order inside an update is SB3 SAC's, as in :class:`metapg_gp.train.sb3.Evolv
 critic loss -> critic Adam step -> policy loss with the updated critics -> actor Adam step ->
 Polyak update of the targets (``torch._foreach_lerp_``). Both passes get the same noise.
 
-A seed whose loss is non-finite is frozen: from that step on its gradients are zeroed and its
-Adam moments are zero, so its parameters stop changing; the other seeds are independent
-slices of every batched matmul and elementwise kernel and are not affected.
+A seed whose loss is non-finite is frozen before the step is applied: from then on its
+gradients are zeroed and its Adam moments are zero, so its actor and critics stop changing
+(its targets keep converging to its frozen critics); the other seeds are independent slices
+of every batched matmul and elementwise kernel and are not affected.
 """
 
 from __future__ import annotations
