@@ -181,7 +181,7 @@ def test_nan_seed_is_frozen_and_others_untouched() -> None:
 
 
 def test_nonfinite_graph_stops_every_seed_without_raising() -> None:
-    from tests.test_train_sb3 import overflow_graph
+    from test_train_sb3 import overflow_graph  # pytest puts tests/ on sys.path
 
     res = train_lockstep(overflow_graph(), pendulum, [0, 1], _small_hp(), total_steps=150)
     assert res.status == (STATUS_NONFINITE, STATUS_NONFINITE)
