@@ -297,6 +297,7 @@ def _run_benchmark_script(name: str, args: list[str]) -> None:
     spec = importlib.util.spec_from_file_location(f"metapg_bench_{name}", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve string annotations through it
     spec.loader.exec_module(module)
     module.main(args)
 
