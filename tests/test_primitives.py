@@ -55,14 +55,43 @@ def test_shape_rule_matches_torch(op_name: str) -> None:
 
 def test_shape_rule_batch_polymorphic(op_name: str) -> None:
     """Ops act on [N, rows, cols] the same as on each [rows, cols] slice (lockstep seeds)."""
-    spec = actor_critic_set().ops[op_name]
-    if any(k is not Tensor for k in spec.in_kinds):
-        pytest.skip("network op: batched through the networks")
-    shapes = [("B", "K")] * spec.arity
-    xs = [torch.randn(4, *concrete(s), dtype=torch.float64) for s in shapes]
-    batched = spec.fn(*xs)
-    for n in range(4):
-        torch.testing.assert_close(batched[n], spec.fn(*(x[n] for x in xs)))
+    pset = actor_critic_set()
+    spec = pset.ops[op_name]
+    shapes = next(s for s in itertools.product(*(pset.arg_shape(k) for k in spec.in_kinds))
+                  if _accepts(spec, s))
+    ctx = _context()
+    N = 4
+    batched_ctx = EvalContext(ctx.nets, LossInputs(*(x.expand(N, *x.shape) for x in ctx.batch)),
+                              ctx.noise.expand(N, *ctx.noise.shape).clone())
+    xs = {i: torch.randn(N, *concrete(s), dtype=torch.float64)
+          for i, (k, s) in enumerate(zip(spec.in_kinds, shapes)) if k is Tensor}
+
+    def args(c: EvalContext, n: int | None) -> list:
+        out = []
+        for i, k in enumerate(spec.in_kinds):
+            if k is Tensor:
+                out.append(xs[i] if n is None else xs[i][n])
+            elif k.__name__ == "Dist":
+                out.append(c.nets.policy(c.batch.s))
+            else:
+                out.append(_value(k, None, c, np.random.default_rng(0)))
+        return out
+
+    def run(c: EvalContext, n: int | None):
+        out = spec.fn(c, *args(c, n)) if spec.context else spec.fn(*args(c, n))
+        return out.mean if spec.out_kind.__name__ == "Dist" else out
+
+    batched = run(batched_ctx, None)
+    for n in range(N):
+        torch.testing.assert_close(batched[n], run(ctx, n))
+
+
+def _accepts(spec, shapes) -> bool:
+    try:
+        spec.shape(*shapes)
+    except ShapeError:
+        return False
+    return True
 
 
 def test_sympy_mapping_agrees_with_torch(op_name: str) -> None:
