@@ -321,9 +321,14 @@ def _table(view: RunView) -> str:
     log = view.store.logbook()
     hits = sum(r["cache_hits"] for r in log)
     hurdle = sum(r["hurdle"] for r in log)
+    evals = sum(r["evals"] for r in log)
+    cpu_s = sum(r["cpu_s"] for r in log)
+    rates = (f"  ({evals / cpu_s * 3600:.0f} evaluations per CPU-hour, cache hit rate "
+             f"{hits / max(hits + evals, 1):.0%}, hurdle rejection rate "
+             f"{hurdle / max(evals, 1):.0%})") if cpu_s > 0 else ""
     lines = [f"run {view.store.run_dir}  env {c.env}  preset {c.preset or '-'}  "
              f"generation {view.evo.generation}  evaluations {view.evo.evaluations}  "
-             f"cache hits {hits}  hurdle rejections {hurdle}",
+             f"cache hits {hits}  hurdle rejections {hurdle}  CPU {cpu_s:.0f} s" + rates,
              f"objectives {', '.join(f'{n} ({w:+g})' for n, w in c.objectives)}  "
              f"S_train {list(c.train_seeds)}" +
              (f"  S_valid {view.validation['seeds']}" if view.validation else "  not validated")]
