@@ -145,27 +145,7 @@ class LossGraph:
 
     @cached_property
     def _shape_info(self) -> tuple[tuple[Shape | None, ...], dict[int, str]]:
-        pset = self.pset
-        shapes: list[Shape | None] = []
-        errors: dict[int, str] = {}
-        for i, node in enumerate(self.nodes):
-            if node.op in pset.inputs:
-                shapes.append(pset.inputs[node.op].shape)
-                continue
-            bad = [a for a in node.args if a in errors]
-            if bad:
-                errors[i] = f"depends on inconsistent node {bad[0]}"
-                shapes.append(None)
-                continue
-            if node.op in pset.outputs:
-                shapes.append(shapes[node.args[0]])
-                continue
-            try:
-                shapes.append(pset.ops[node.op].shape(*(shapes[a] for a in node.args)))
-            except ShapeError as exc:
-                errors[i] = f"{node.op}({', '.join(format_shape(shapes[a]) for a in node.args)})"\
-                            f": {exc}"
-                shapes.append(None)
+        shapes, errors = infer_shapes(self.nodes, self.pset)
         return tuple(shapes), errors
 
     @property
@@ -263,6 +243,36 @@ class LossGraph:
         return cls.from_json(text)
 
 
+def infer_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet
+                 ) -> tuple[list[Shape | None], dict[int, str]]:
+    """Propagate symbolic shapes node by node (paper Sec. 3.3, "Operation consistency").
+
+    Works on whole graphs and on prefixes without outputs. Returns every node's shape (None
+    for networks and inconsistent nodes) and, for each inconsistent node, why.
+    """
+    shapes: list[Shape | None] = []
+    errors: dict[int, str] = {}
+    for i, node in enumerate(nodes):
+        if node.op in pset.inputs:
+            shapes.append(pset.inputs[node.op].shape)
+            continue
+        bad = [a for a in node.args if a in errors]
+        if bad:
+            errors[i] = f"depends on inconsistent node {bad[0]}"
+            shapes.append(None)
+            continue
+        if node.op in pset.outputs:
+            shapes.append(shapes[node.args[0]])
+            continue
+        try:
+            shapes.append(pset.ops[node.op].shape(*(shapes[a] for a in node.args)))
+        except ShapeError as exc:
+            errors[i] = (f"{node.op}({', '.join(format_shape(shapes[a]) for a in node.args)})"
+                         f": {exc}")
+            shapes.append(None)
+    return shapes, errors
+
+
 # --------------------------------------------------------------------- random nodes and graphs
 def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
                 language: str = "actor_critic", consistent: bool = True,
@@ -301,30 +311,13 @@ def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
 
 
 class _PrefixInfo:
-    """Kinds and shapes of a node prefix (ops only; no outputs)."""
+    """Kinds and shapes of a node prefix, for drawing type- and shape-valid arguments."""
 
     def __init__(self, nodes: Sequence[Node], pset: TypedPrimitiveSet) -> None:
-        self.kinds: list[type] = []
-        self.shapes: list[Shape | None] = []
-        self.ok: list[bool] = []
-        for node in nodes:
-            if node.op in pset.inputs:
-                spec = pset.inputs[node.op]
-                self.kinds.append(spec.kind)
-                self.shapes.append(spec.shape)
-                self.ok.append(True)
-                continue
-            op = pset.ops[node.op]
-            self.kinds.append(op.out_kind)
-            good = all(self.ok[a] for a in node.args)
-            shape = None
-            if good:
-                try:
-                    shape = op.shape(*(self.shapes[a] for a in node.args))
-                except ShapeError:
-                    good = False
-            self.shapes.append(shape)
-            self.ok.append(good)
+        self.kinds = [pset.inputs[n.op].kind if n.op in pset.inputs else pset.ops[n.op].out_kind
+                      for n in nodes]
+        self.shapes, errors = infer_shapes(nodes, pset)
+        self.ok = [i not in errors for i in range(len(nodes))]
 
     def by_kind(self, kind: type, consistent: bool) -> list[int]:
         return [i for i, k in enumerate(self.kinds) if k is kind and (self.ok[i] or not consistent)]
