@@ -29,13 +29,9 @@ class CriticNet:
     """Kind of the (stacked) critic and target-critic inputs."""
 
 
-KINDS: dict[str, type] = {k.__name__: k for k in (Tensor, Dist, PolicyNet, CriticNet)}
-
 Shape = tuple[str, str]
 """Symbolic shape ``(rows, cols)``; ``("1", "1")`` is a scalar."""
 
-ROW_DIMS = ("B", "1")
-COL_DIMS = ("S", "A", "K", "1")
 SCALAR: Shape = ("1", "1")
 
 # Concrete sizes used to check shape rules against torch; all distinct so that a rule that

@@ -10,7 +10,7 @@ with one clear message. Mapping to SymPy sits next to the operator (PySR's habit
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -221,9 +221,3 @@ class TypedPrimitiveSet(gp.PrimitiveSetTyped):
             raise PrimitiveError(f"primitive {spec.name!r}: SymPy mapping failed: {exc}") from exc
         if not isinstance(expr, sympy.Basic):
             raise PrimitiveError(f"primitive {spec.name!r}: SymPy mapping returned {type(expr)}")
-
-    def kinds_of(self) -> Mapping[str, type]:
-        """Result kind of every input and op name."""
-        out: dict[str, type] = {n: i.kind for n, i in self.inputs.items()}
-        out.update({n: o.out_kind for n, o in self.ops.items()})
-        return out

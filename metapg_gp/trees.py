@@ -95,8 +95,3 @@ def canonical(graph: LossGraph) -> LossGraph:
     """The canonical form of ``graph``: same losses, inactive and duplicate nodes dropped."""
     return from_trees(to_trees(graph), language=graph.language, max_size=graph.max_size,
                       name=graph.name)
-
-
-def tree_strings(graph: LossGraph) -> dict[str, str]:
-    """DEAP's prefix notation of each output, e.g. ``sub(log_prob(dist(policy, s), ...), ...)``."""
-    return {out: str(tree) for out, tree in to_trees(graph).items()}
