@@ -56,40 +56,24 @@ class ATilde(Function):
         return rf"\tilde{{a}}_{{{tag}}}" if tag else rf"\tilde{{a}}({printer._print(self.args[0])})"
 
 
-class LogPi(Function):
-    """log pi(action|state)."""
+def _two_args(name: str, doc: str, text: str, latex: str) -> type[Function]:
+    """An opaque two-argument function printed with ``{0}``/``{1}`` format templates."""
 
-    nargs = 2
+    def _sympystr(self: Function, printer: Any) -> str:
+        return text.format(*(printer._print(a) for a in self.args))
 
-    def _sympystr(self, printer: Any) -> str:
-        return f"log π({printer._print(self.args[0])}|{printer._print(self.args[1])})"
+    def _latex(self: Function, printer: Any) -> str:
+        return latex.format(*(printer._print(a) for a in self.args))
 
-    def _latex(self, printer: Any) -> str:
-        return rf"\log\pi({printer._print(self.args[0])}|{printer._print(self.args[1])})"
-
-
-class Qf(Function):
-    """The stacked critics Q_i(state, action) (one column per critic)."""
-
-    nargs = 2
-
-    def _sympystr(self, printer: Any) -> str:
-        return f"Q_i({printer._print(self.args[0])}, {printer._print(self.args[1])})"
-
-    def _latex(self, printer: Any) -> str:
-        return rf"Q_i({printer._print(self.args[0])}, {printer._print(self.args[1])})"
+    return type(name, (Function,), {"__doc__": doc, "nargs": 2, "_sympystr": _sympystr,
+                                    "_latex": _latex})
 
 
-class QTargf(Function):
-    """The stacked target critics Q_targ_i(state, action)."""
-
-    nargs = 2
-
-    def _sympystr(self, printer: Any) -> str:
-        return f"Q_targ_i({printer._print(self.args[0])}, {printer._print(self.args[1])})"
-
-    def _latex(self, printer: Any) -> str:
-        return rf"Q_{{targ_i}}({printer._print(self.args[0])}, {printer._print(self.args[1])})"
+LogPi = _two_args("LogPi", "log pi(action|state).", "log π({0}|{1})", r"\log\pi({0}|{1})")
+Qf = _two_args("Qf", "The stacked critics Q_i(state, action) (one column per critic).",
+               "Q_i({0}, {1})", "Q_i({0}, {1})")
+QTargf = _two_args("QTargf", "The stacked target critics Q_targ_i(state, action).",
+                   "Q_targ_i({0}, {1})", "Q_{{targ_i}}({0}, {1})")
 
 
 def _reducer(name: str, text: str, latex: str, imp: Any) -> type[Function]:
