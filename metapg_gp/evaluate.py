@@ -122,7 +122,8 @@ def _train_sb3(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes: 
     total = episodes * spec.episode_length
     return _SB3Run(models, tuple(m.status for m in models),
                    tuple(m.status_message for m in models), tuple(returns),
-                   time.monotonic() - start, total, max(0, total - hp.learning_starts))
+                   time.monotonic() - start, total,
+                   max(0, total - hp.learning_starts) * hp.gradient_steps)
 
 
 def _normalized_grid(policy: Any, spec: EnvSpec, configs: list[dict[str, float]],

@@ -49,11 +49,17 @@ def _bad_graphs() -> dict[Status, LossGraph]:
 
 @pytest.mark.parametrize("status", [Status.INCONSISTENT, Status.NO_LEARNING_SIGNAL,
                                     Status.NONFINITE])
-def test_graphs_that_cannot_learn_are_rejected_before_training(status: Status) -> None:
+def test_graphs_that_cannot_learn_are_rejected_before_training(
+        status: Status, monkeypatch: pytest.MonkeyPatch) -> None:
+    import metapg_gp.train.lockstep as lockstep
+
+    def no_training(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a graph that cannot learn reached the trainer")
+
+    monkeypatch.setattr(lockstep, "LockstepTrainer", no_training)
     r = evaluate(_bad_graphs()[status], "pendulum", [0, 1], TINY)
     assert r.status is status and r.error
     assert r.objective("f_perf_adj") == WORST_FITNESS == r.objective("f_gen_adj")
-    assert r.wall_time < 5  # no training happened
 
 
 def test_training_that_blows_up_is_nonfinite() -> None:
