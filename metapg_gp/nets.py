@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import torch
 from torch import nn
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3 sac/policies.py
 _SQUASH_EPS = 1e-6  # SB3 SquashedDiagGaussianDistribution.epsilon
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class LossInputs(NamedTuple):
@@ -74,6 +75,54 @@ def squash_log_prob(dist: DistParams, u: torch.Tensor) -> torch.Tensor:
     gauss = -0.5 * var_term - dist.log_std - 0.5 * math.log(2 * math.pi)
     correction = torch.log(1 - torch.tanh(u) ** 2 + _SQUASH_EPS)
     return (gauss - correction).sum(dim=-1, keepdim=True)
+
+
+class _SquashedGaussian(torch.autograd.Function):
+    """``(tanh(u), u, log pi(tanh(u)))`` for ``u = mean + exp(log_std) * noise`` as one
+    autograd node with a hand-written backward (see :func:`squash_sample_log_prob`)."""
+
+    @staticmethod
+    def forward(ctx: Any, mean: torch.Tensor, log_std: torch.Tensor,  # type: ignore[override]
+                noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        std = log_std.exp()
+        u = torch.addcmul(mean, std, noise)
+        action = torch.tanh(u)
+        one_minus = action.square().neg_().add_(1.0)
+        gauss = noise.square().mul_(-0.5).sub_(log_std).sub_(_HALF_LOG_2PI)
+        log_prob = gauss.sub_(torch.log(one_minus + _SQUASH_EPS)).sum(dim=-1, keepdim=True)
+        ctx.save_for_backward(std, noise, action, one_minus)
+        ctx.mark_non_differentiable(u)
+        return action, u, log_prob
+
+    @staticmethod
+    def backward(ctx: Any, g_action: torch.Tensor | None,  # type: ignore[override]
+                 _g_u: None, g_log_prob: torch.Tensor | None
+                 ) -> tuple[torch.Tensor | None, torch.Tensor | None, None]:
+        std, noise, action, one_minus = ctx.saved_tensors
+        du = torch.zeros_like(action) if g_action is None else g_action * one_minus
+        if g_log_prob is not None:  # d/du of -log(1 - tanh(u)^2 + eps)
+            du.addcmul_(g_log_prob, 2.0 * action * one_minus / (one_minus + _SQUASH_EPS))
+        d_log_std = du * std * noise
+        if g_log_prob is not None:  # the Gaussian term's -log_std
+            d_log_std.sub_(g_log_prob)
+        return du, d_log_std, None
+
+
+def squash_sample_log_prob(dist: DistParams, noise: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`squash_sample` and :func:`squash_log_prob` of the sample in one step:
+    returns ``(tanh(u), u, log_prob [..., 1])``.
+
+    The same formula as SB3's, with the Gaussian term of the reparameterized sample written as
+    ``-noise^2 / 2`` (SB3's ``((u - mean) / std)^2`` is that value up to rounding, and its
+    gradient with respect to ``mean`` and ``log_std`` is zero). One autograd node instead of
+    ~20 small ones per call, which the lockstep trainer's fixed per-update cost feels.
+    """
+    mean, log_std = dist
+    if not (mean.shape == log_std.shape == noise.shape):  # broadcasting: the generic path
+        action, u = squash_sample(dist, noise)
+        return action, u, squash_log_prob(dist, u)
+    return _SquashedGaussian.apply(mean, log_std, noise)
 
 
 def inverse_squash(action: torch.Tensor) -> torch.Tensor:

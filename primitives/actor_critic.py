@@ -24,7 +24,7 @@ import torch
 
 from metapg_gp import symbols as sy
 from metapg_gp.kinds import SCALAR, CriticNet, Dist, PolicyNet, Shape, ShapeError, Tensor, broadcast
-from metapg_gp.nets import DistParams, inverse_squash, squash_log_prob, squash_sample
+from metapg_gp.nets import DistParams, inverse_squash, squash_log_prob, squash_sample_log_prob
 from metapg_gp.primitive_set import EvalContext, InputSpec, OutputSpec, TypedPrimitiveSet
 
 EPS = 1e-6
@@ -80,15 +80,16 @@ def _disc_cumsum(x: torch.Tensor) -> torch.Tensor:
 
 def _sample(ctx: EvalContext, dist: DistParams) -> torch.Tensor:
     assert ctx.noise is not None, "sample needs noise"
-    action, u = squash_sample(dist, ctx.noise[..., ctx.slot, :, :])
-    ctx.pre_tanh[id(action)] = (dist, u)
+    action, u, log_prob = squash_sample_log_prob(dist, ctx.noise[..., ctx.slot, :, :])
+    ctx.pre_tanh[id(action)] = (dist, u, log_prob)
     return action
 
 
 def _log_prob(ctx: EvalContext, dist: DistParams, action: torch.Tensor) -> torch.Tensor:
     known = ctx.pre_tanh.get(id(action))
-    u = known[1] if known is not None and known[0] is dist else inverse_squash(action)
-    return squash_log_prob(dist, u)
+    if known is not None and known[0] is dist:  # the sample's own density, computed with it
+        return known[2]
+    return squash_log_prob(dist, inverse_squash(action))
 
 
 def _sample_sym(d: sympy.Basic) -> sympy.Basic:
