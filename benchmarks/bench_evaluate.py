@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from typing import SupportsFloat
 
 import gymnasium as gym
 import torch
@@ -41,8 +42,8 @@ class _ScaleReward(gym.RewardWrapper):
         super().__init__(env)
         self.scale = scale
 
-    def reward(self, reward: float) -> float:
-        return self.scale * reward
+    def reward(self, reward: SupportsFloat) -> float:
+        return self.scale * float(reward)
 
 
 def _sb3_one_seed(args: Args) -> tuple[float, float]:
@@ -77,7 +78,15 @@ def _sb3_one_seed(args: Args) -> tuple[float, float]:
 
 
 def run_benchmark(args: Args) -> dict[str, float]:
+    prev_threads = torch.get_num_threads()
     torch.set_num_threads(args.threads)
+    try:
+        return _run(args)
+    finally:
+        torch.set_num_threads(prev_threads)
+
+
+def _run(args: Args) -> dict[str, float]:
     budget = dataclasses.replace(get_budget("paper"), eval_episodes=args.episodes,
                                  train_episodes={"pendulum": args.train_episodes},
                                  timeout_s=None)

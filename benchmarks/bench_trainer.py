@@ -18,6 +18,14 @@ notes"). Run: ``python benchmarks/bench_trainer.py`` or ``metapg bench trainer``
 - lockstep end to end: environment stepping + acting + updates, environment steps/s per seed
   and for all seeds (and SB3 ``learn`` for reference), after ``learning_starts``.
 - SB3 stock: SB3's update rate in a fresh subprocess with none of the runtime tuning below.
+- where a lockstep update goes: ``torch.profiler`` over ``profile_updates`` updates, self time
+  of the batched matmuls (``aten::bmm``/``aten::baddbmm``), of Adam and Polyak
+  (``aten::_fused_adam_``/``aten::lerp_``, memory-bound) and of everything else (the loss
+  graph's small ops, autograd, copies, dispatch), as shares of the profiled time (the profiler
+  adds a little per-op overhead, so "everything else" is an upper bound). From it, the
+  *ceiling* of this formulation: the measured rate divided by the matmul + optimizer share,
+  i.e. the rate if everything else were free (shares from the fastest of ``rounds`` profiled
+  chunks, since the machine may be shared).
 
 Denormals are flushed to zero and glibc's allocator is tuned (``metapg_gp.train.runtime``)
 for every engine alike when ``flush_denormal`` / ``tune_malloc`` are on (the defaults, as
@@ -28,6 +36,7 @@ does not have.
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import subprocess
@@ -67,6 +76,8 @@ class Args:
     """raise glibc's mmap/trim thresholds (metapg_gp.train.runtime), for every engine"""
     stock: bool = True
     """also time SB3 in a fresh subprocess without the runtime tuning"""
+    profile_updates: int = 50
+    """lockstep updates under torch.profiler for the time breakdown (0 = skip)"""
     seed: int = 0
 
 
@@ -102,6 +113,32 @@ def peak_gflops(hidden: int, batch: int, groups: Sequence[int] = (10, 20), calls
     return out
 
 
+_MATMUL_OPS = ("aten::bmm", "aten::baddbmm")
+_OPTIMIZER_OPS = ("aten::_fused_adam_", "aten::lerp_")
+
+
+def update_breakdown(update: Callable[[int], None], n: int) -> dict[str, float]:
+    """Where ``n`` profiled calls of ``update(1)`` spend their time.
+
+    Returns:
+        Shares ``matmul``, ``optimizer`` (Adam + Polyak) and ``other`` of the profiled wall
+        time (idle or Python-only time counts as ``other``), and ``wall_s``, the profiled
+        seconds per update.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        t = time.perf_counter()
+        for _ in range(n):
+            update(1)
+        wall = time.perf_counter() - t
+    self_us = {e.key: e.self_cpu_time_total for e in prof.key_averages()}
+    mm = sum(self_us.get(k, 0.0) for k in _MATMUL_OPS) / 1e6
+    opt = sum(self_us.get(k, 0.0) for k in _OPTIMIZER_OPS) / 1e6
+    return {"matmul": mm / wall, "optimizer": opt / wall, "other": 1.0 - (mm + opt) / wall,
+            "wall_s": wall / n}
+
+
 def _fill_sb3(model: Any, n: int, seed: int) -> None:
     env = gym.make("Pendulum-v1")
     rng = np.random.default_rng(seed)
@@ -116,7 +153,7 @@ def _fill_sb3(model: Any, n: int, seed: int) -> None:
             obs, _ = env.reset()
 
 
-def _timed(fn: Callable[[], None]) -> float:
+def _timed(fn: Callable[[], object]) -> float:
     t = time.perf_counter()
     fn()
     return time.perf_counter() - t
@@ -128,8 +165,8 @@ def _sb3_models(args: Args) -> tuple[Any, Any, dict[str, Any]]:
 
     from metapg_gp.train.sb3 import EvolvedSAC
 
-    kw = dict(batch_size=args.batch_size, learning_starts=0, seed=args.seed, device="cpu",
-              policy_kwargs={"net_arch": [args.hidden, args.hidden]})
+    kw: dict[str, Any] = dict(batch_size=args.batch_size, learning_starts=0, seed=args.seed,
+                              device="cpu", policy_kwargs={"net_arch": [args.hidden, args.hidden]})
     sb3 = SAC("MlpPolicy", "Pendulum-v1", ent_coef=1.0, **kw)
     evo = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", **kw)
     for m in (sb3, evo):
@@ -198,7 +235,7 @@ def run_benchmark(args: Args | None = None, **overrides: Any) -> dict[str, Any]:
         best = {name: 0.0 for name in engines}
         for _ in range(args.rounds):
             for name, (run, agents) in engines.items():
-                rate = agents * n / _timed(lambda run=run: run(n))
+                rate = agents * n / _timed(functools.partial(run, n))
                 best[name] = max(best[name], rate)
 
         flops = sac_update_flops(3, 1, args.hidden, args.batch_size)
@@ -216,6 +253,14 @@ def run_benchmark(args: Args | None = None, **overrides: Any) -> dict[str, Any]:
             "evolved_over_sb3": best["evolved"] / best["sb3"],
             "loadavg": os.getloadavg(),
         }
+        if args.profile_updates:
+            shares = min((update_breakdown(lock.update, args.profile_updates)
+                          for _ in range(args.rounds)), key=lambda b: b["wall_s"])
+            ceiling = best["lockstep"] / (shares["matmul"] + shares["optimizer"])
+            result["lockstep_breakdown"] = shares
+            result["lockstep_ceiling"] = {
+                "updates_per_s": ceiling, "over_sb3": ceiling / best["sb3"],
+                "fraction_of_peak": ceiling * flops / 1e9 / peak}
         if args.e2e_steps:
             steps = args.e2e_steps
             t_lock = _timed(lambda: lock.train(steps))
@@ -262,6 +307,14 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(f"{'SB3 SAC, stock process':<24}{stock:>16.1f}"
                      f"{stock / rates['sb3']:>8.2f}   (fresh process, no runtime tuning; "
                      f"lockstep / this = {rates['lockstep'] / stock:.2f})")
+    if "lockstep_breakdown" in res:
+        b, c = res["lockstep_breakdown"], res["lockstep_ceiling"]
+        lines += ["", f"a lockstep update (torch.profiler, {a['profile_updates']} updates): "
+                  f"{100 * b['matmul']:.0f}% batched matmuls, {100 * b['optimizer']:.0f}% Adam + "
+                  f"Polyak, {100 * b['other']:.0f}% everything else",
+                  f"ceiling if everything else were free: {c['updates_per_s']:.0f} "
+                  f"agent-updates/s = {c['over_sb3']:.2f}x SB3 = "
+                  f"{100 * c['fraction_of_peak']:.0f}% of peak"]
     if "e2e_env_steps_per_s" in res:
         e = res["e2e_env_steps_per_s"]
         lines += ["", "end to end (env steps + acting + updates), env steps/s:",

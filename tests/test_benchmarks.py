@@ -1,0 +1,38 @@
+"""The benchmark scripts run end to end through ``metapg bench`` (tiny settings: this checks
+that they measure and print every figure, not how fast anything is)."""
+
+from __future__ import annotations
+
+import re
+
+from typer.testing import CliRunner
+
+from metapg_gp.cli import app
+
+runner = CliRunner()
+
+
+def test_bench_trainer_prints_rates_breakdown_and_command() -> None:
+    out = runner.invoke(app, ["bench", "trainer", "--seeds", "2", "--hidden", "32",
+                              "--updates", "5", "--rounds", "1", "--warmup-updates", "2",
+                              "--fill", "300", "--e2e-steps", "10", "--no-stock",
+                              "--profile-updates", "3", "--threads", "1"])
+    assert out.exit_code == 0, out.output
+    text = out.output
+    for label in ("SB3 SAC", "EvolvedSAC (sac graph)", "lockstep, 2 seeds"):
+        assert re.search(rf"{re.escape(label)}\s+\d+\.\d+\s+\d+\.\d+", text), label
+    shares = re.search(r"(\d+)% batched matmuls, (\d+)% Adam \+ Polyak, (-?\d+)% everything",
+                       text)
+    assert shares is not None and abs(sum(int(x) for x in shares.groups()) - 100) <= 2
+    assert "ceiling if everything else were free" in text
+    assert "end to end" in text and "re-run: python benchmarks/bench_trainer.py" in text
+
+
+def test_bench_evaluate_prints_both_times_and_ratio() -> None:
+    out = runner.invoke(app, ["bench", "evaluate", "--seeds", "2", "--episodes", "1",
+                              "--train-episodes", "2", "--threads", "1"])
+    assert out.exit_code == 0, out.output
+    assert re.search(r"metapg evaluate \(lockstep\)\s+\d+\.\d", out.output)
+    assert re.search(r"SB3 SAC, x2 seeds \(scaled\)\s+\d+\.\d", out.output)
+    assert re.search(r"speed-up: \d+\.\dx", out.output)
+    assert "command: python benchmarks/bench_evaluate.py" in out.output
