@@ -78,25 +78,23 @@ def squash_log_prob(dist: DistParams, u: torch.Tensor) -> torch.Tensor:
 
 
 class _SquashedGaussian(torch.autograd.Function):
-    """``(tanh(u), u, log pi(tanh(u)))`` for ``u = mean + exp(log_std) * noise`` as one
-    autograd node with a hand-written backward (see :func:`squash_sample_log_prob`)."""
+    """``(tanh(u), log pi(tanh(u)))`` for ``u = mean + exp(log_std) * noise`` as one autograd
+    node with a hand-written backward (see :func:`squash_sample_log_prob`)."""
 
     @staticmethod
     def forward(ctx: Any, mean: torch.Tensor, log_std: torch.Tensor,  # type: ignore[override]
-                noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         std = log_std.exp()
-        u = torch.addcmul(mean, std, noise)
-        action = torch.tanh(u)
+        action = torch.tanh(torch.addcmul(mean, std, noise))
         one_minus = action.square().neg_().add_(1.0)
         gauss = noise.square().mul_(-0.5).sub_(log_std).sub_(_HALF_LOG_2PI)
         log_prob = gauss.sub_(torch.log(one_minus + _SQUASH_EPS)).sum(dim=-1, keepdim=True)
         ctx.save_for_backward(std, noise, action, one_minus)
-        ctx.mark_non_differentiable(u)
-        return action, u, log_prob
+        return action, log_prob
 
     @staticmethod
     def backward(ctx: Any, g_action: torch.Tensor | None,  # type: ignore[override]
-                 _g_u: None, g_log_prob: torch.Tensor | None
+                 g_log_prob: torch.Tensor | None
                  ) -> tuple[torch.Tensor | None, torch.Tensor | None, None]:
         std, noise, action, one_minus = ctx.saved_tensors
         du = torch.zeros_like(action) if g_action is None else g_action * one_minus
@@ -109,9 +107,9 @@ class _SquashedGaussian(torch.autograd.Function):
 
 
 def squash_sample_log_prob(dist: DistParams, noise: torch.Tensor
-                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`squash_sample` and :func:`squash_log_prob` of the sample in one step:
-    returns ``(tanh(u), u, log_prob [..., 1])``.
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`squash_sample` and :func:`squash_log_prob` of that sample in one step: returns
+    ``(tanh(u), log_prob [..., 1])``.
 
     The same formula as SB3's, with the Gaussian term of the reparameterized sample written as
     ``-noise^2 / 2`` (SB3's ``((u - mean) / std)^2`` is that value up to rounding, and its
@@ -121,7 +119,7 @@ def squash_sample_log_prob(dist: DistParams, noise: torch.Tensor
     mean, log_std = dist
     if not (mean.shape == log_std.shape == noise.shape):  # broadcasting: the generic path
         action, u = squash_sample(dist, noise)
-        return action, u, squash_log_prob(dist, u)
+        return action, squash_log_prob(dist, u)
     return _SquashedGaussian.apply(mean, log_std, noise)
 
 

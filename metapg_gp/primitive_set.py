@@ -49,16 +49,16 @@ class EvalContext:
         batch: The minibatch.
         noise: Standard-normal noise ``[..., M, B, A]``, one slot per active sample node.
         slot: Noise slot of the sample node being evaluated (set by the evaluator).
-        pre_tanh: ``id(action) -> (dist, u, log_prob)`` for sampled actions, so that
-            ``log_prob`` of a sampled action uses its pre-squash value exactly as SB3 does.
+        sampled: ``id(action) -> (dist, log_prob)`` for sampled actions, so that ``log_prob``
+            of a sampled action under its own distribution is the density computed with the
+            sample from its pre-squash value, exactly as SB3 does.
     """
 
     nets: Networks
     batch: LossInputs
     noise: torch.Tensor | None
     slot: int = 0
-    pre_tanh: dict[int, tuple[DistParams, torch.Tensor, torch.Tensor]] = field(
-        default_factory=dict)
+    sampled: dict[int, tuple[DistParams, torch.Tensor]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -80,15 +80,15 @@ def _disc_cumsum(x: torch.Tensor) -> torch.Tensor:
 
 def _sample(ctx: EvalContext, dist: DistParams) -> torch.Tensor:
     assert ctx.noise is not None, "sample needs noise"
-    action, u, log_prob = squash_sample_log_prob(dist, ctx.noise[..., ctx.slot, :, :])
-    ctx.pre_tanh[id(action)] = (dist, u, log_prob)
+    action, log_prob = squash_sample_log_prob(dist, ctx.noise[..., ctx.slot, :, :])
+    ctx.sampled[id(action)] = (dist, log_prob)
     return action
 
 
 def _log_prob(ctx: EvalContext, dist: DistParams, action: torch.Tensor) -> torch.Tensor:
-    known = ctx.pre_tanh.get(id(action))
+    known = ctx.sampled.get(id(action))
     if known is not None and known[0] is dist:  # the sample's own density, computed with it
-        return known[2]
+        return known[1]
     return squash_log_prob(dist, inverse_squash(action))
 
 

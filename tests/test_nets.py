@@ -20,11 +20,10 @@ def _dist(shape: tuple[int, ...], seed: int) -> tuple[torch.Tensor, torch.Tensor
 @pytest.mark.parametrize("shape", [(7, 1), (3, 5, 2), (2, 4, 6, 3)])
 def test_fused_equals_generic(shape: tuple[int, ...]) -> None:
     mean, log_std, noise = _dist(shape, 0)
-    a, u, lp = squash_sample_log_prob(DistParams(mean, log_std), noise)
+    a, lp = squash_sample_log_prob(DistParams(mean, log_std), noise)
     a_ref, u_ref = squash_sample(DistParams(mean, log_std), noise)
     lp_ref = squash_log_prob(DistParams(mean, log_std), u_ref)
     torch.testing.assert_close(a, a_ref)
-    torch.testing.assert_close(u, u_ref)
     torch.testing.assert_close(lp, lp_ref)
     w_a, w_lp = torch.randn_like(a), torch.randn_like(lp)
     grads = torch.autograd.grad((a * w_a).sum() + (lp * w_lp).sum(), [mean, log_std])
@@ -38,7 +37,7 @@ def test_fused_gradcheck(use: str) -> None:
     mean, log_std, noise = _dist((4, 3, 2), 1)
 
     def f(m: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        a, _, lp = squash_sample_log_prob(DistParams(m, s), noise)
+        a, lp = squash_sample_log_prob(DistParams(m, s), noise)
         return {"action": (a,), "log_prob": (lp,), "both": (a, lp)}[use]
 
     assert torch.autograd.gradcheck(f, (mean, log_std))
@@ -47,5 +46,5 @@ def test_fused_gradcheck(use: str) -> None:
 def test_fused_broadcasting_falls_back_to_generic() -> None:
     mean, log_std, _ = _dist((5, 2), 2)
     noise = torch.randn(3, 5, 2, dtype=torch.float64)
-    a, _, lp = squash_sample_log_prob(DistParams(mean, log_std), noise)
+    a, lp = squash_sample_log_prob(DistParams(mean, log_std), noise)
     assert a.shape == (3, 5, 2) and lp.shape == (3, 5, 1)
