@@ -312,6 +312,13 @@ def bench_trainer_cmd(ctx: typer.Context) -> None:
     _run_benchmark_script("bench_trainer", list(ctx.args))
 
 
+@bench_app.command("alternatives", context_settings=_PASS_ARGS)
+@user_errors
+def bench_alternatives_cmd(ctx: typer.Context) -> None:
+    """The lockstep trainer against its alternatives (args go to the script)."""
+    _run_benchmark_script("bench_alternatives", list(ctx.args))
+
+
 @bench_app.command("evaluate", context_settings=_PASS_ARGS)
 @user_errors
 def bench_evaluate_cmd(ctx: typer.Context) -> None:

@@ -36,3 +36,15 @@ def test_bench_evaluate_prints_both_times_and_ratio() -> None:
     assert re.search(r"SB3 SAC, x2 seeds \(scaled\)\s+\d+\.\d", out.output)
     assert re.search(r"speed-up: \d+\.\dx", out.output)
     assert "command: python benchmarks/bench_evaluate.py" in out.output
+
+
+def test_bench_alternatives_prints_each_comparison() -> None:
+    # torch.compile's part is left out here: it compiles C++ for ~10 s and is not behaviour
+    for part, pattern in (("squash", r"generic \d+\.\d us, fused \d+\.\d us"),
+                          ("processes", r"two 1-thread processes of 1 seeds \d+"),
+                          ("vector-env", r"one by one \d+\.\d us, VectorPendulum \d+\.\d us")):
+        out = runner.invoke(app, ["bench", "alternatives", "--only", part, "--seeds", "2",
+                                  "--hidden", "32", "--updates", "5", "--rounds", "1"])
+        assert out.exit_code == 0, out.output
+        assert re.search(pattern, out.output), out.output
+        assert "command: python benchmarks/bench_alternatives.py" in out.output
