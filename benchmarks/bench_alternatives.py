@@ -117,6 +117,8 @@ def bench_compile(args: Args) -> dict[str, float]:
     policy_c = torch.compile(loss_fn("policy_loss"), dynamic=False)
 
     def compiled_update(n: int) -> None:
+        # LockstepTrainer._update + LockstepLearner.update with the losses swapped for their
+        # compiled versions (no non-finite masking: the SAC graph stays finite here)
         with lock._runtime():
             for _ in range(n):
                 batch = tuple(lock.buffer.sample(lock._gens))
