@@ -68,6 +68,17 @@ def _best_rate(run: Callable[[int], None], n: int, rounds: int, agents: int) -> 
     return best
 
 
+def _best_us(fn: Callable[[], object], rounds: int, calls: int = 1000) -> float:
+    """Best of ``rounds`` mean microseconds per call over ``calls`` calls."""
+    best = float("inf")
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.perf_counter() - t) / calls)
+    return best * 1e6
+
+
 def bench_squash(args: Args) -> dict[str, float]:
     from metapg_gp.nets import DistParams, squash_log_prob, squash_sample, squash_sample_log_prob
 
@@ -85,16 +96,7 @@ def bench_squash(args: Args) -> dict[str, float]:
         a, lp = squash_sample_log_prob(DistParams(mean, log_std), noise)
         (a.sum() + lp.sum()).backward()
 
-    out = {}
-    for name, fn in (("generic_us", generic), ("fused_us", fused)):
-        best = float("inf")
-        for _ in range(args.rounds):
-            t = time.perf_counter()
-            for _ in range(1000):
-                fn()
-            best = min(best, (time.perf_counter() - t) / 1000)
-        out[name] = best * 1e6
-    return out
+    return {"generic_us": _best_us(generic, args.rounds), "fused_us": _best_us(fused, args.rounds)}
 
 
 def bench_compile(args: Args) -> dict[str, float]:
@@ -190,16 +192,8 @@ def bench_vector_env(args: Args) -> dict[str, float]:
             if term or trunc:
                 e.reset()
 
-    out = {}
-    for name, fn in (("gym_us", one_by_one), ("vector_us", lambda: vec.step(actions))):
-        best = float("inf")
-        for _ in range(args.rounds):
-            t = time.perf_counter()
-            for _ in range(1000):
-                fn()
-            best = min(best, (time.perf_counter() - t) / 1000)
-        out[name] = best * 1e6
-    return out
+    return {"gym_us": _best_us(one_by_one, args.rounds),
+            "vector_us": _best_us(lambda: vec.step(actions), args.rounds)}
 
 
 PARTS: dict[str, Callable[[Args], dict[str, float]]] = {
