@@ -348,3 +348,21 @@ def test_import_does_no_work() -> None:
         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
     )
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_budget_protocol_defaults_and_explicit_choice() -> None:
+    """``quick`` keeps Pendulum-v1's 200-step episodes whatever the paper protocol is; a named
+    protocol (``"paper"`` included) wins over the budget's default, and ``paper`` follows the
+    env's paper protocol."""
+    from metapg_gp.errors import ConfigError
+    from metapg_gp.scoring.budgets import get_budget
+
+    quick, paper = get_budget("quick"), get_budget("paper")
+    pendulum = get_env_spec("pendulum")
+    assert quick.spec("pendulum").protocol == "train200-eval200"
+    assert paper.spec("pendulum").protocol == pendulum.paper_protocol
+    assert quick.spec("pendulum", protocol="paper").protocol == pendulum.paper_protocol
+    assert quick.spec("pendulum", protocol="train200-eval2000").eval_length == 2000
+    assert quick.spec("cartpole").protocol == "paper"
+    with pytest.raises(ConfigError, match="protocol"):
+        quick.spec("pendulum", protocol="nope")

@@ -176,9 +176,8 @@ def evolve_cmd(
                  "evaluator": evaluator,
                  "cache_from": tuple(cache_from) if cache_from else None}
     config = config.with_(**{k: v for k, v in overrides.items() if v is not None})
-    spec = get_env_spec(config.env, protocol=config.protocol)
+    spec = get_budget(config.budget).spec(config.env, protocol=config.protocol)
     config = config.with_(protocol=spec.protocol)  # recorded by name: the cache keys hold it
-    get_budget(config.budget)
     if config.hurdle_env is not None:
         get_env_spec(config.hurdle_env)
     load_evaluator(config.evaluator)
@@ -334,7 +333,6 @@ def train_cmd(
     plot: str | None = typer.Option(None, "--plot", help="Write the perturbation plot here."),
 ) -> None:
     """Train one loss on several seeds and print its scores (paper Eq. 1-3)."""
-    from metapg_gp.envs import get_env_spec
     from metapg_gp.scoring.budgets import get_budget
     from metapg_gp.scoring.evaluate import ENGINES, evaluate
     from metapg_gp.zoo import get_loss
@@ -343,7 +341,8 @@ def train_cmd(
     at_least(threads, 1, "--threads")
     if engine not in ENGINES:
         raise fail(f"unknown engine {engine!r}; expected one of: {', '.join(ENGINES)}")
-    spec, plan = get_env_spec(env, protocol=protocol), get_budget(budget)
+    plan = get_budget(budget)
+    spec = plan.spec(env, protocol=protocol)
     graph = get_loss(loss) if algorithm == "graph" else loss
     what = loss if algorithm == "graph" else algorithm
     typer.echo(f"{what} on {env}, {seeds} seeds, engine {engine}; {plan.describe(spec)}")

@@ -166,9 +166,9 @@ class Reproduction:
     def __init__(self, run_dir: str | Path, env: str, seeds: Sequence[int], *,
                  budget: str = "paper", protocol: str | None = None, kappa: float = 1.0,
                  backend: Backend | None = None, task: str | None = None) -> None:
-        from metapg_gp.envs import get_env_spec
+        from metapg_gp.scoring.budgets import get_budget
 
-        spec = get_env_spec(env, task=task, protocol=protocol)
+        spec = get_budget(budget).spec(env, task=task, protocol=protocol)
         self.env, self.seeds, self.budget, self.kappa = env, tuple(seeds), budget, kappa
         self.protocol, self.task = spec.protocol, task
         self.run_dir = Path(run_dir)

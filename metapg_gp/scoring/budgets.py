@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from metapg_gp.envs.registry import get_env_spec
 from metapg_gp.envs.spec import EnvSpec
 from metapg_gp.errors import ConfigError
 from metapg_gp.plugins import load_plugins
@@ -78,6 +79,10 @@ class Budget:
             (the paper's N_eval = 32 for Ant and Humanoid, Sec. 4).
         grid_stride: Per env name, thin the generalization grid (:meth:`grid`); missing
             envs (and 1) keep the full grid.
+        protocols: Per env name, the episode-length protocol used when the caller names
+            none (:meth:`spec`); missing envs use the env's paper protocol. ``quick`` keeps
+            Pendulum-v1's 200-step episodes, ten times cheaper than the paper protocol's
+            2,000 (``metapg bench proxy`` measures how well it ranks losses).
     """
 
     name: str
@@ -88,6 +93,7 @@ class Budget:
     cpu_s_per_seed_step: float | None = DEFAULT_CPU_S_PER_SEED_STEP
     env_eval_episodes: dict[str, int] = field(default_factory=dict)
     grid_stride: dict[str, int] = field(default_factory=dict)
+    protocols: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.eval_episodes < 1 or any(v < 1 for v in self.env_eval_episodes.values()):
@@ -101,6 +107,16 @@ class Budget:
         if bad:
             raise ConfigError(f"budget {self.name!r}: grid strides must be at least 1, "
                               f"got {bad}")
+
+    def spec(self, env: str, *, task: str | None = None,
+             protocol: str | None = None) -> EnvSpec:
+        """The spec of ``env`` as this budget evaluates it: ``protocol`` when named (``"paper"``
+        is the env's paper protocol), else this budget's default for ``env``, else the paper's.
+
+        Raises:
+            ConfigError: unknown env, task or protocol (one line).
+        """
+        return get_env_spec(env, task=task, protocol=protocol or self.protocols.get(env))
 
     def episodes(self, spec: EnvSpec) -> int:
         return self.train_episodes.get(spec.name, spec.train_episodes)
@@ -171,6 +187,7 @@ BUDGETS: dict[str, Budget] = {
                                                   "ant": 20, "humanoid": 20},
                     eval_episodes=4, hyperparams=_QUICK_HP,
                     env_eval_episodes=dict.fromkeys(_BRAX, 2), grid_stride=dict.fromkeys(_BRAX, 4),
+                    protocols={"pendulum": "train200-eval200"},
                     hurdle=Hurdle(train_episodes=40, eval_episodes=3, threshold=0.5,
                                   hyperparams=_QUICK_HP)),
 }

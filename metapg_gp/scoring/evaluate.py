@@ -188,7 +188,8 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         reference_std: The warm start's (f_perf, f_gen) stds on the same seeds, for the
             instability scores sigma / sigma_WS.
         engine: ``"lockstep"`` (all seeds at once) or ``"sb3"`` (``EvolvedSAC``, seed by seed).
-        protocol: Episode-length protocol of the env (None: the paper's).
+        protocol: Episode-length protocol of the env (None: the budget's default for the env,
+            :meth:`Budget.spec`; ``"paper"``: the env's paper protocol).
         threads: Torch intra-op threads (default 1; see :mod:`metapg_gp.train.runtime`).
         hyperparams: Overrides of the env's and budget's SAC hyperparameters (tuning).
         algorithm: ``"graph"`` or a baseline name (:data:`metapg_gp.train.baselines.BASELINES`).
@@ -212,10 +213,10 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         record["kappa"] = kappa = _check_kappa(kappa)
         if engine not in ENGINES:
             raise ConfigError(f"unknown engine {engine!r}; expected one of: {', '.join(ENGINES)}")
-        spec = get_env_spec(env, task=task, protocol=protocol)
-        record["protocol"] = spec.protocol
         plan = get_budget(budget)
         record["budget"] = plan.name
+        spec = plan.spec(env, task=task, protocol=protocol)
+        record["protocol"] = spec.protocol
         hp = plan.hp(spec).with_(**dict(hyperparams or {}))
         extra: dict[str, Any] = {"budget": plan.describe(spec), "protocol": spec.protocol,
                                  "hyperparams": hp.to_dict(), "algorithm": algorithm}

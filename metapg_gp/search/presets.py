@@ -140,9 +140,9 @@ def budget_description(budget: str, env: str) -> str:
         env: Env name.
     """
     try:
-        from metapg_gp.envs import get_env_spec
         from metapg_gp.scoring.budgets import get_budget
 
-        return get_budget(budget).describe(get_env_spec(env))
+        plan = get_budget(budget)
+        return plan.describe(plan.spec(env))
     except ConfigError:
         return ""

@@ -324,7 +324,6 @@ def _quiet_optuna() -> Iterator[Any]:
 
 def _check_config(config: TuneConfig) -> tuple[Any, dict[str, tuple[Any, ...]]]:
     """The env spec and search space of ``config``; one line for any bad setting."""
-    from metapg_gp.envs import get_env_spec
     from metapg_gp.scoring.budgets import get_budget
 
     if config.sampler not in SAMPLERS:
@@ -340,8 +339,8 @@ def _check_config(config: TuneConfig) -> tuple[Any, dict[str, tuple[Any, ...]]]:
         raise ConfigError(f"kappa must be a finite number >= 0, got {config.kappa!r}")
     if not isinstance(config.seed, int) or config.seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {config.seed!r}")
-    spec = get_env_spec(config.env, task=config.task, protocol=config.protocol)
-    get_budget(config.budget)
+    spec = get_budget(config.budget).spec(config.env, task=config.task,
+                                          protocol=config.protocol)
     space = search_space(spec.suite, config.algorithm)
     if config.sampler == "grid" and config.trials is not None \
             and config.trials > grid_size(space):
