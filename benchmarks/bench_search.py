@@ -15,7 +15,9 @@ Run: ``python benchmarks/bench_search.py`` or ``metapg bench search`` (``--part 
   hurdle rejections and full evaluations (``mix``: rejection fraction, seconds of a
   rejection, seconds of a full evaluation; times scaled down so the part runs in minutes;
   utilization does not depend on the scale): utilization and evaluations per wall-hour of both
-  schedules.
+  schedules, after an untimed 20 s warm-up that starts Ray's worker processes. The driver
+  (mutation, fingerprints, selection) needs a free core: on a loaded machine it, not the
+  schedule, sets the rate.
 - ``methods``: on the quick Pendulum preset, NSGA-II (generational, the paper's), NSGA-II
   with ``--remutate`` (an offspring whose fingerprint is already in the population is mutated
   again, up to ``remutate`` times), random search (independent App. B mutants of the padded
@@ -146,6 +148,12 @@ def bench_ray(args: Args) -> dict[str, Any]:
     os.environ[MIX_VAR] = args.mix  # read by the workers of the local cluster
     out = {}
     with RayBackend(args.ray_workers) as backend:
+        # warm-up, not timed: Ray starts its worker processes (each imports torch) on first use
+        warm = get_preset("pendulum-quick").config(
+            seed=args.seed + 1, population=args.population, generations=None,
+            max_evaluations=100_000, schedule="async",
+            evaluator="metapg_gp.scoring.surrogate:mixed_evaluate")
+        _run(warm, backend, 20.0)
         for schedule in ("generational", "async"):
             cfg = get_preset("pendulum-quick").config(
                 seed=args.seed, population=args.population, generations=None,
