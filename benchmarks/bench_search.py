@@ -91,6 +91,13 @@ class _WallClock:
         pass
 
 
+def _open_ended(preset: Any, **overrides: Any) -> Any:
+    """``preset``'s config with ``overrides`` and no generation limit: a run ends at its wall
+    time or evaluation budget (``Preset.config`` ignores ``generations=None`` and would keep
+    the preset's 5 generations)."""
+    return preset.config(**overrides).with_(generations=None)
+
+
 def _run(config: Any, backend: Any, seconds: float | None = None,
          kind: type | None = None) -> dict[str, Any]:
     from metapg_gp.search.evolve import schedule_class
@@ -122,7 +129,17 @@ def _summary(res: dict[str, Any], common_s: float | None = None) -> dict[str, fl
             if elapsed <= common_s:
                 hv = r["hypervolume"]
     return {"evaluations": evals, "wall_s": wall, "evals_per_wall_hour": evals / wall * 3600,
-            "utilization": cpu / (wall * res["workers"]), "hypervolume": hv}
+            "utilization": cpu / (wall * res["workers"]),
+            "utilization_steady": _steady_utilization(log, res["workers"]), "hypervolume": hv}
+
+
+def _steady_utilization(log: list[dict[str, Any]], workers: int) -> float:
+    """Utilization over the logbook rows between the first (the initial population's batch)
+    and the last (the drain after the stop, when in-flight evaluations finish on fewer
+    workers): the steady state of a run; the whole-run figure over all rows if fewer than 3."""
+    rows = log[1:-1] if len(log) >= 3 else log
+    wall = sum(r["wall_s"] for r in rows)
+    return sum(r["cpu_s"] for r in rows) / (wall * workers) if wall > 0 else 0.0
 
 
 def bench_schedules(args: Args) -> dict[str, Any]:
@@ -131,8 +148,8 @@ def bench_schedules(args: Args) -> dict[str, Any]:
 
     out = {}
     for schedule in ("generational", "async"):
-        cfg = get_preset("pendulum-quick").config(
-            seed=args.seed, population=args.population, generations=None,
+        cfg = _open_ended(get_preset("pendulum-quick"),
+            seed=args.seed, population=args.population,
             max_evaluations=100_000, schedule=schedule, evaluator=args.evaluator or None)
         with ProcessBackend(args.workers) as backend:
             out[schedule] = _run(cfg, backend, args.minutes * 60)
@@ -149,14 +166,14 @@ def bench_ray(args: Args) -> dict[str, Any]:
     out = {}
     with RayBackend(args.ray_workers) as backend:
         # warm-up, not timed: Ray starts its worker processes (each imports torch) on first use
-        warm = get_preset("pendulum-quick").config(
-            seed=args.seed + 1, population=args.population, generations=None,
+        warm = _open_ended(get_preset("pendulum-quick"),
+            seed=args.seed + 1, population=args.population,
             max_evaluations=100_000, schedule="async",
             evaluator="metapg_gp.scoring.surrogate:mixed_evaluate")
         _run(warm, backend, 20.0)
         for schedule in ("generational", "async"):
-            cfg = get_preset("pendulum-quick").config(
-                seed=args.seed, population=args.population, generations=None,
+            cfg = _open_ended(get_preset("pendulum-quick"),
+                seed=args.seed, population=args.population,
                 max_evaluations=100_000, schedule=schedule,
                 evaluator="metapg_gp.scoring.surrogate:mixed_evaluate")
             out[schedule] = _run(cfg, backend, args.ray_minutes * 60)
@@ -214,8 +231,8 @@ def bench_methods(args: Args) -> dict[str, Any]:
     out: dict[str, list[dict[str, Any]]] = {m: [] for m in classes}
     for repeat in range(args.repeats):
         for name, cls in classes.items():
-            cfg = get_preset("pendulum-quick").config(
-                seed=args.seed + repeat, population=args.population, generations=None,
+            cfg = _open_ended(get_preset("pendulum-quick"),
+                seed=args.seed + repeat, population=args.population,
                 max_evaluations=args.evaluations, evaluator=args.evaluator or None,
                 remutate=args.remutate if name == "nsga2-remutate" else 0)
             random.seed(repeat)
@@ -241,10 +258,14 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
                 f"{args.minutes:g} min each" if name == "schedules" else
                 f"Ray local cluster, {args.ray_workers} workers, stand-in mix {args.mix}")
         lines = [what, f"{'schedule':<14}{'evals':>7}{'evals/wall-h':>14}{'utilization':>13}"
-                       f"{'hypervolume':>13}"]
+                       f"{'steady':>9}{'hypervolume':>13}"]
         for k, r in (("generational", g), ("async", a)):
             lines.append(f"{k:<14}{r['evaluations']:>7.0f}{r['evals_per_wall_hour']:>14.0f}"
-                         f"{100 * r['utilization']:>12.1f}%{r['hypervolume']:>13.4f}")
+                         f"{100 * r['utilization']:>12.1f}%"
+                         f"{100 * r.get('utilization_steady', 0.0):>8.1f}%"
+                         f"{r['hypervolume']:>13.4f}")
+        lines.append("utilization: CPU-s of evaluations / (wall x workers) over the run; steady: "
+                     "without the first logbook row (initial population) and the last (drain)")
         ratio = a["evals_per_wall_hour"] / max(g["evals_per_wall_hour"], 1e-9)
         lines.append(f"async / generational: {ratio:.2f}x evaluations per wall-hour")
         return "\n".join(lines)
