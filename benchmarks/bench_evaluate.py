@@ -1,14 +1,17 @@
 """Benchmark: one paper-budget Pendulum evaluation of the SAC graph, lockstep vs SB3.
 
 # what is measured
-Wall time of ``metapg_gp.scoring.evaluate.evaluate("sac", "pendulum", seeds=0..9, budget="paper",
-hurdle=False)``: 10 seeds trained in lockstep for the paper's 100 episodes (20,000 steps,
-learning from 10,000 samples, 256x256, batch 64), then deterministic evaluation of every seed on
-the training config plus the 12 + 12 generalization grid, 20 episodes each. Against it, the
-same work done the ordinary way: ``stable_baselines3.SAC`` (ent_coef=1, reward scale applied by
-a wrapper) trained on ONE seed, then evaluated with ``model.predict`` episode by episode on the
-same 25 configs x 20 episodes; that one-seed time is multiplied by 10 (seeds are independent
-and SB3 trains them one after the other). Both run in this process, one after the other.
+Wall time of ``metapg_gp.scoring.evaluate.evaluate("sac", "pendulum", seeds=0..9,
+budget="paper", hurdle=False, protocol=P)`` with ``P = --protocol`` (default
+``train200-eval200``, Pendulum-v1's 200-step episodes, so figures compare with milestone 1's;
+the paper protocol, ``train2000-eval2000``, is ten times the steps): 10 seeds trained in
+lockstep for the paper's 100 episodes (20,000 steps, learning from 10,000 samples, 256x256,
+batch 64), then deterministic evaluation of every seed on the training config plus the 12 + 12
+generalization grid, 20 episodes each. Against it, the same work done the ordinary way:
+``stable_baselines3.SAC`` (ent_coef=1, reward scale applied by a wrapper) trained on ONE seed,
+then evaluated with ``model.predict`` episode by episode on the same 25 configs x 20 episodes;
+that one-seed time is multiplied by 10 (seeds are independent and SB3 trains them one after the
+other). Both run in this process, one after the other.
 
 Run:  python benchmarks/bench_evaluate.py            (about 3-4 minutes on 2 cores)
       python benchmarks/bench_evaluate.py --episodes 2 --train-episodes 55   (a quick look)
@@ -35,6 +38,7 @@ class Args:
     episodes: int = 20           # evaluation episodes per config
     train_episodes: int = 100    # the paper's Pendulum budget
     threads: int = 2
+    protocol: str = "train200-eval200"  # both engines use its episode lengths
 
 
 class _ScaleReward(gym.RewardWrapper):
@@ -50,7 +54,7 @@ def _sb3_one_seed(args: Args) -> tuple[float, float]:
     """SB3 SAC on seed 0, then sequential grid evaluation; returns (seconds, f_perf)."""
     from stable_baselines3 import SAC
 
-    spec = get_env_spec("pendulum")
+    spec = get_env_spec("pendulum", protocol=args.protocol)
     hp = get_budget("paper").hp(spec)
     start = time.perf_counter()
     env = _ScaleReward(spec.make(seed=0), hp.reward_scale)
@@ -92,7 +96,7 @@ def _run(args: Args) -> dict[str, float]:
                                  cpu_s_per_seed_step=None)
     start = time.perf_counter()
     result = evaluate("sac", "pendulum", range(args.seeds), budget, hurdle=False,
-                      threads=args.threads)
+                      threads=args.threads, protocol=args.protocol)
     ours = time.perf_counter() - start
     if result.status.failed:
         raise SystemExit(f"evaluation failed: {result.status.value}: {result.error}")

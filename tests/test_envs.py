@@ -254,7 +254,7 @@ def test_vector_pendulum_matches_gymnasium_on_every_grid_config(param: str) -> N
     spec = ENV_SPECS["pendulum"]
     configs = [c for p, _, c in spec.grid_configs() if p == param]
     seeds = list(range(100, 100 + len(configs)))
-    vec = VectorPendulum.from_configs(configs)
+    vec = VectorPendulum.from_configs(configs, episode_length=spec.episode_length)
     envs = [spec.make(c) for c in configs]
     obs, _ = vec.reset(seed=seeds)
     ref = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])

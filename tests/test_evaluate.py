@@ -11,10 +11,9 @@ import sys
 import numpy as np
 import pytest
 
-from metapg_gp.envs import get_env_spec
 from metapg_gp.envs.grid import evaluate_policy_grid
 from metapg_gp.genome.graph import LossGraph, Node
-from metapg_gp.scoring.budgets import Budget, Hurdle
+from metapg_gp.scoring.budgets import Budget, Hurdle, get_budget
 from metapg_gp.scoring.evaluate import evaluate
 from metapg_gp.scoring.records import Status, failure_score
 from metapg_gp.zoo import GraphBuilder, _Terms, sac
@@ -94,7 +93,7 @@ def test_same_seeds_same_scores() -> None:
 
 
 def test_cli_train_beats_a_random_policy() -> None:
-    spec = get_env_spec("pendulum")
+    spec = get_budget("quick").spec("pendulum")  # the protocol `train --budget quick` uses
     rng = np.random.default_rng(0)
 
     def random_policy(obs: np.ndarray) -> np.ndarray:

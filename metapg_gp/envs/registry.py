@@ -46,7 +46,7 @@ PENDULUM_PROTOCOLS = (
              "the paper's 2,000-step rollouts for training (100 episodes = 200,000 steps) "
              "and evaluation"),
 )
-PENDULUM_PAPER_PROTOCOL = "train200-eval200"
+PENDULUM_PAPER_PROTOCOL = "train2000-eval2000"
 _RWRL = (Protocol("paper", 1000, 1000, "the paper's 1,000-step rollouts"),)
 _BRAX = (Protocol("paper", ROLLOUT_LENGTH, ROLLOUT_LENGTH, "the paper's 1,000-step rollouts"),)
 
