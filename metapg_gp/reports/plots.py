@@ -272,7 +272,7 @@ def plot_population(view: Any, path: Path) -> Path:
         ax.set_title(f"{label}: {title_of(c.env, seeds, c.budget, c.protocol or '')}",
                      fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6.5, loc="lower left")
+        ax.legend(fontsize=6.5, loc="upper left")  # fronts lie top right, rejections below
     return _save(fig, path)
 
 

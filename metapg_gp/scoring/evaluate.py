@@ -208,6 +208,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
     start, cpu0 = time.monotonic(), time.process_time()
     record: dict[str, Any] = {"env": str(env), "budget": getattr(budget, "name", str(budget))}
     digest = fingerprint
+    hurdle_score: float | None = None  # kept in a rejected record (the population plot's x)
     try:
         record["seeds"] = seeds = _check_seeds(seeds)
         record["kappa"] = kappa = _check_kappa(kappa)
@@ -229,7 +230,8 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
                     raise _EvaluationError(fp.status, fp.reason or "invalid graph")
                 digest = fp.digest
             if hurdle and plan.hurdle is not None:
-                score = _hurdle(graph, plan.hurdle, hurdle_env, device, deadline, threads)
+                score = hurdle_score = _hurdle(graph, plan.hurdle, hurdle_env, device,
+                                               deadline, threads)
                 extra["hurdle_f_perf"] = score
                 if score < plan.hurdle.threshold:
                     raise _EvaluationError(
@@ -256,7 +258,8 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
                           per_seed=per_seed, extra=extra,
                           wall_time=time.monotonic() - start, **record)
     except _EvaluationError as exc:
-        return EvalResult.failure(exc.status, str(exc), fingerprint=digest,
+        kept = {} if hurdle_score is None else {"hurdle_f_perf": hurdle_score}
+        return EvalResult.failure(exc.status, str(exc), fingerprint=digest, extra=kept,
                                   wall_time=time.monotonic() - start, **record)
     except MetaPGError as exc:  # bad arguments: one line, no traceback
         return EvalResult.failure(Status.ERROR, f"{type(exc).__name__}: {exc}",
