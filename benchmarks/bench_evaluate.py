@@ -111,12 +111,13 @@ def _run(args: Args) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     for f in dataclasses.fields(Args):
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=int, default=f.default)
+        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default),
+                            default=f.default)
     args = Args(**vars(parser.parse_args(argv)))
     out = run_benchmark(args)
     print(f"Pendulum, SAC graph, paper budget ({args.train_episodes} training episodes), "
           f"{args.seeds} seeds, 25 configs x {args.episodes} evaluation episodes, "
-          f"{args.threads} threads")
+          f"{args.threads} threads, protocol {args.protocol}")
     print(f"{'engine':<34} {'seconds':>9}")
     print(f"{'metapg evaluate (lockstep)':<34} {out['lockstep_s']:>9.1f}"
           f"   (training {out['train_s']:.1f} s; f_perf {out['f_perf']:.3f}, "
