@@ -137,13 +137,17 @@ def plugin_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str
             "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
 
 
-def test_reproduce_scores_end_to_end(tmp_path: Path, plugin_env: dict[str, str]) -> None:
+def test_reproduce_scores_end_to_end(tmp_path: Path, plugin_env: dict[str, str],
+                                     monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "out"
-    r = runner.invoke(app, ["reproduce", "scores", "--env", "pendulum", "--seeds", "2",
-                            "--budget", "tiny-repro", "--backend", "serial", "--rows",
-                            "sac,gen", "--run-dir", str(tmp_path / "run"), "--out", str(out)])
+    argv = ["reproduce", "scores", "--env", "pendulum", "--seeds", "2", "--budget", "tiny-repro",
+            "--backend", "serial", "--rows", "sac,gen", "--run-dir", str(tmp_path / "run"),
+            "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", ["metapg", *argv])  # as the console script sees it
+    r = runner.invoke(app, argv)
     assert r.exit_code == 0, r.output
     md = (out / "pendulum-scores.md").read_text()
+    assert f"- command: metapg {' '.join(argv)}" in md  # the table names its command
     assert "f_perf paper" in md and "f_perf ours" in md and "paper's direction" in md
     assert "| sac | Warm-start SAC | ok | 0.879 |" in md
     assert "| gen | Pareto 8: Best generalizer |" in md

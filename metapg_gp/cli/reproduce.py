@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from metapg_gp.cli import at_least, reproduce_app, user_errors
+from metapg_gp.cli.argv import command_line
 
 _BACKEND_HELP = "Where cells run: serial, process (local pool) or ray."
 
@@ -85,6 +86,7 @@ def scores_cmd(
     notes = [f"ours: mean [95 % bootstrap interval] over seeds {list(repro.seeds)}; budget "
              f"{budget}, protocol {repro.protocol}, kappa {repro.kappa:g}",
              *[f"{r.key}: {r.note}" for r in chosen if r.note]]
+    notes.append(f"command: {command_line()}")
     paths = rp.write_table(lines, dest, f"{env}-scores", f"{env}: ours against the paper",
                            notes)
     (dest / f"{env}-cells.json").write_text(rp.summary_json(table) + "\n")
@@ -137,6 +139,7 @@ def protocol_cmd(
              f"{paper.f_gen}, f_perf_adj {paper.f_perf_adj}, f_gen_adj {paper.f_gen_adj}",
              "distance to paper: Euclidean distance of (f_perf, f_gen) to the paper's",
              "do-nothing: a policy that always acts 0, same seeds and episodes"]
+    notes.append(f"command: {command_line()}")
     paths = rp.write_table(lines, dest, f"{env}-protocol", f"{env}: which protocol reproduces "
                            "the paper's warm start", notes)
     (dest / f"{env}-protocol-cells.json").write_text(

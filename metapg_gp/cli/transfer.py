@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from metapg_gp.cli import at_least, reproduce_app, user_errors
+from metapg_gp.cli.argv import command_line
 
 
 @reproduce_app.command("transfer")
@@ -56,7 +57,8 @@ def transfer_cmd(
         notes = tr.transfer_notes(env, planned, repro)
     lines = tr.transfer_lines(planned, table)
     title = f"{env}: transfer, ours against the paper (tab:benchmark_{env})"
-    paths = rp.write_table(lines, dest, f"{env}-transfer", title, notes)
+    paths = rp.write_table(lines, dest, f"{env}-transfer", title,
+                           [*notes, f"command: {command_line()}"])
     (dest / f"{env}-transfer-cells.json").write_text(rp.summary_json(table) + "\n")
     typer.echo(rp.markdown(lines, title, notes))
     for path in [*paths, dest / f"{env}-transfer-cells.json"]:

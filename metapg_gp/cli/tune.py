@@ -12,6 +12,7 @@ from typing import Any
 import typer
 
 from metapg_gp.cli import app, at_least, fail, user_errors
+from metapg_gp.cli.argv import command_line
 
 _FMT_PARAMS = {"learning_rate": "{:.0e}", "gamma": "{:g}", "tau": "{:g}", "reward_scale": "{:g}"}
 
@@ -72,7 +73,8 @@ def write_outputs(result: Any) -> list[Path]:
 
     cfg = result.config
     title = f"{cfg.loss} tuned on {cfg.env}: {len(result.rows)} trials ({cfg.sampler})"
-    paths = write_table(trial_lines(result), result.run_dir, "trials", title, notes(result))
+    paths = write_table(trial_lines(result), result.run_dir, "trials", title,
+                        [*notes(result), f"command: {command_line()}"])
     (result.run_dir / "chosen.json").write_text(json.dumps(chosen_json(result), indent=1) + "\n")
     return [*paths, result.run_dir / "chosen.json"]
 
