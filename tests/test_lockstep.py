@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from sb3_weights import sb3_to_mlp
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
@@ -41,21 +42,8 @@ def _batch(n: int, gen: torch.Generator) -> tuple[LossInputs, torch.Tensor]:
     return batch, done
 
 
-def _sb3_to_mlp(model: EvolvedSAC) -> MLPNetworks:
-    """The SB3 model's weights as MLPNetworks (same module layout)."""
-    nets = MLPNetworks(S, A)
-    with torch.no_grad():
-        nets.latent.load_state_dict(model.actor.latent_pi.state_dict())
-        nets.mu.load_state_dict(model.actor.mu.state_dict())
-        nets.log_std.load_state_dict(model.actor.log_std.state_dict())
-        for k in range(2):
-            nets.critics[k].load_state_dict(model.critic.q_networks[k].state_dict())
-            nets.targets[k].load_state_dict(model.critic_target.q_networks[k].state_dict())
-    return nets
-
-
 def _flat_sb3(model: EvolvedSAC) -> list[torch.Tensor]:
-    nets = _sb3_to_mlp(model)
+    nets = sb3_to_mlp(model, S, A)
     return [p.detach().clone() for p in nets.parameters()]
 
 
@@ -95,7 +83,7 @@ def test_update_equals_evolved_sac_update(n: int) -> None:
         models.append(m)
     params = StackedParams.init([torch.Generator().manual_seed(0)] * n, S, A)
     for i, m in enumerate(models):
-        params.load_seed(i, _sb3_to_mlp(m))
+        params.load_seed(i, sb3_to_mlp(m, S, A))
     learner = LockstepLearner(loss, params, hp)
     gen = torch.Generator().manual_seed(1)
     for _ in range(3):  # three steps: Adam's moments and the targets move too

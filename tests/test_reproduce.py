@@ -200,8 +200,10 @@ def test_killed_reproduction_resumes_without_rerunning_cells(
 def test_entropy_and_grad_norm_logs_equal_across_engines() -> None:
     """On the same weights, batches and noise, the lockstep trainer's per-seed entropy and
     actor gradient norm are EvolvedSAC's (the paper's analysis figure, Sec. 4.3)."""
+    from sb3_weights import sb3_to_mlp
+
     from metapg_gp.genome.compile import compile_graph
-    from metapg_gp.language.nets import LossInputs, MLPNetworks
+    from metapg_gp.language.nets import LossInputs
     from metapg_gp.train.hyperparams import SACHyperparams
     from metapg_gp.train.learner import LockstepLearner
     from metapg_gp.train.sb3 import EvolvedSAC
@@ -218,15 +220,7 @@ def test_entropy_and_grad_norm_logs_equal_across_engines() -> None:
         models.append(m)
     params = StackedParams.init([torch.Generator().manual_seed(0)] * n, S, A)
     for i, m in enumerate(models):
-        nets = MLPNetworks(S, A)
-        with torch.no_grad():
-            nets.latent.load_state_dict(m.actor.latent_pi.state_dict())
-            nets.mu.load_state_dict(m.actor.mu.state_dict())
-            nets.log_std.load_state_dict(m.actor.log_std.state_dict())
-            for k in range(2):
-                nets.critics[k].load_state_dict(m.critic.q_networks[k].state_dict())
-                nets.targets[k].load_state_dict(m.critic_target.q_networks[k].state_dict())
-        params.load_seed(i, nets)
+        params.load_seed(i, sb3_to_mlp(m, S, A))
     learner = LockstepLearner(loss, params, SACHyperparams(batch_size=B))
     entropy_gens = [torch.Generator().manual_seed(i) for i in range(n)]  # EvolvedSAC's
     gen = torch.Generator().manual_seed(1)
