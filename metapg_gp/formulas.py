@@ -11,7 +11,10 @@ The whole path is bounded, so no graph can hang ``metapg show`` or the end of a 
   are 60 nodes but a tree of 2^24); it is shown node by node (:func:`node_listing`);
 - **time**: ``sympy.simplify`` runs in a child process that is killed at its deadline (a
   signal-based timeout can be swallowed inside a garbage-collection callback and replaces
-  other timers, such as pytest-timeout's); on timeout the unsimplified form is kept.
+  other timers, such as pytest-timeout's); on timeout the unsimplified form is kept;
+- **totality**: a primitive whose SymPy mapping refuses its arguments (``Min`` of two numbers
+  it cannot order, such as ``std(1)``) becomes an opaque function of the op's name for that
+  node (:func:`opaque`), so every valid graph has a formula.
 """
 
 from __future__ import annotations
@@ -43,6 +46,11 @@ def too_large(graph: LossGraph, limit: int = MAX_TREE_NODES) -> list[str]:
             if tree_size(graph, graph.nodes[i].args[0]) > limit]
 
 
+def opaque(op: str, args: Sequence[sympy.Basic]) -> sympy.Basic:
+    """``op(args)`` as an undefined SymPy function: printed as is, never evaluated."""
+    return sympy.Function(op)(*args)
+
+
 def expressions(graph: LossGraph, *, limit: int = MAX_TREE_NODES) -> dict[str, sympy.Basic]:
     """Unsimplified SymPy expression of each output's argument.
 
@@ -59,7 +67,11 @@ def expressions(graph: LossGraph, *, limit: int = MAX_TREE_NODES) -> dict[str, s
         if node.op in pset.inputs:
             memo[i] = pset.inputs[node.op].symbol
         else:
-            memo[i] = pset.ops[node.op].sympy(*(memo[a] for a in node.args))
+            args = [memo[a] for a in node.args]
+            try:
+                memo[i] = pset.ops[node.op].sympy(*args)
+            except (ValueError, TypeError):  # SymPy refuses e.g. Min of unorderable numbers
+                memo[i] = opaque(node.op, args)
     return {o: memo[graph.nodes[i].args[0]] for o, i in graph.output_indices.items()}
 
 

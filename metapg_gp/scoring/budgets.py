@@ -25,7 +25,7 @@ sound candidates into failures.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from metapg_gp.envs.registry import get_env_spec
@@ -37,6 +37,19 @@ from metapg_gp.train.hyperparams import SACHyperparams
 # ~5-10x the CPU per seed-step of a lockstep SAC training on one thread (256x256: ~1.8 ms
 # per seed-step with 10 seeds; 64x64: ~0.5 ms), so only pathological candidates reach it.
 DEFAULT_CPU_S_PER_SEED_STEP = 0.01
+
+
+def check_hyperparams(overrides: dict[str, Any], where: str) -> None:
+    """Refuse override keys that :class:`SACHyperparams` does not have, naming the valid ones.
+
+    Raises:
+        ConfigError: one line, e.g. ``budget 'x': unknown hyperparameter 'hidden_sizes'``.
+    """
+    valid = [f.name for f in fields(SACHyperparams)]
+    bad = sorted(k for k in overrides if k not in valid)
+    if bad:
+        raise ConfigError(f"{where}: unknown hyperparameter {', '.join(map(repr, bad))}; "
+                          f"expected one of: {', '.join(valid)}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -107,6 +120,9 @@ class Budget:
         if bad:
             raise ConfigError(f"budget {self.name!r}: grid strides must be at least 1, "
                               f"got {bad}")
+        check_hyperparams(self.hyperparams, f"budget {self.name!r}")
+        if self.hurdle is not None:
+            check_hyperparams(self.hurdle.hyperparams, f"budget {self.name!r}'s hurdle")
 
     def spec(self, env: str, *, task: str | None = None,
              protocol: str | None = None) -> EnvSpec:

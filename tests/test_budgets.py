@@ -1,0 +1,25 @@
+"""Budgets refuse what every evaluation would later fail on."""
+
+from __future__ import annotations
+
+import pytest
+
+from metapg_gp.errors import ConfigError
+from metapg_gp.scoring.budgets import BUDGETS, Budget, Hurdle
+
+
+def test_unknown_hyperparameter_is_refused_when_the_budget_is_built() -> None:
+    with pytest.raises(ConfigError, match=r"unknown hyperparameter 'hidden_sizes'; expected "
+                                          r"one of: gamma, .*hidden"):
+        Budget(name="x", hyperparams={"hidden_sizes": (8, 8)})
+
+
+def test_unknown_hurdle_hyperparameter_is_refused() -> None:
+    with pytest.raises(ConfigError, match="hurdle: unknown hyperparameter 'lr'"):
+        Budget(name="x", hurdle=Hurdle(hyperparams={"lr": 1e-3}))
+
+
+def test_registered_budgets_pass_the_check() -> None:
+    for budget in BUDGETS.values():
+        Budget(name=budget.name + "-copy", hyperparams=dict(budget.hyperparams),
+               hurdle=budget.hurdle)
