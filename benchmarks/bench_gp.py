@@ -6,9 +6,9 @@ evaluation budget (the script and its ``# what is measured`` are in
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
-from pathlib import Path
+
+from benchmarks.gp.symbolic_regression import main as run
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -17,11 +17,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     Args:
         argv: Command-line arguments (default: ``sys.argv[1:]``).
     """
-    here = str(Path(__file__).resolve().parent)
-    if here not in sys.path:  # benchmarks/ holds the gp package
-        sys.path.insert(0, here)
-    from gp.symbolic_regression import main as run
-
     return run(argv)
 
 
