@@ -21,6 +21,12 @@ run resumes arm by arm.
   ``+gamma grad min_i Q_targ_i(s_{t+1}, ã_{t+1})``.
 - ``walker_perf_sg_min``: as ``walker_perf_sg`` with ``min_i Q_i(s_t, ã_t)`` for the
   unindexed ``Q(s_t, ã_t)`` (the zoo reads it as the mean over the two critics).
+- ``gradients``: EvolvedSAC trained with ``walker_perf_sg`` (one seed); every 5,000 steps,
+  on 1,024 replay transitions, the two policy-gradient terms of the printed loss are
+  measured apart: ``g_now = grad_theta -mean_i Q_i(s_t, ã_t)`` and ``g_next = grad_theta
+  gamma min_i Q_targ_i(s_{t+1}, ã_{t+1})`` (gamma with the done mask, as the graph's input):
+  their norms, their cosine and ``|g_now + g_next| / |g_now|``, the fraction of the policy
+  signal the printed loss keeps.
 """
 
 from __future__ import annotations
@@ -36,7 +42,9 @@ from typing import Any
 import numpy as np
 
 ARMS = ("sb3-sac", "sb3-sac-rs1", "sac", "walker_perf", "walker_perf_sb3", "walker_perf_sg",
-        "walker_perf_sg_min")
+        "walker_perf_sg_min", "gradients")
+GRADIENT_EVERY = 5000
+GRADIENT_BATCH = 1024
 
 
 def _walker_variant(stop_target: bool, min_q: bool) -> Any:
@@ -56,6 +64,63 @@ def _walker_variant(stop_target: bool, min_q: bool) -> Any:
         q_pi = b.op("min_last", q_pi)
     pol = b.op("sub", b.op("stop_gradient", y) if stop_target else y, q_pi)
     return b.build(pol, b.op("sqdiff", y, qsa), name="walker_perf_variant")
+
+
+def gradient_terms(model: Any, batch_size: int = GRADIENT_BATCH) -> dict[str, float]:
+    """The two policy-gradient terms of the printed Walker performer on a replay batch."""
+    import torch
+
+    data = model.replay_buffer.sample(batch_size)
+    params = [p for p in model.actor.parameters() if p.requires_grad]
+    gamma = model.gamma * (1.0 - data.dones)
+
+    def flat_grad(value: torch.Tensor) -> torch.Tensor:
+        grads = torch.autograd.grad(value, params, allow_unused=True)
+        return torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
+                          for g, p in zip(grads, params, strict=True)])
+
+    a_now, _ = model.actor.action_log_prob(data.observations)
+    q_now = torch.cat(model.critic(data.observations, a_now), dim=1).mean(dim=1, keepdim=True)
+    g_now = flat_grad(-q_now.mean())
+    a_next, _ = model.actor.action_log_prob(data.next_observations)
+    q_next = torch.cat(model.critic_target(data.next_observations, a_next), dim=1)
+    g_next = flat_grad((gamma * q_next.min(dim=1, keepdim=True).values).mean())
+    n_now, n_next = float(g_now.norm()), float(g_next.norm())
+    return {"norm_now": n_now, "norm_next": n_next,
+            "cosine": float(torch.dot(g_now, g_next) / max(n_now * n_next, 1e-30)),
+            "kept": float((g_now + g_next).norm()) / max(n_now, 1e-30)}
+
+
+def run_gradients(seeds: list[int], episodes: int) -> dict[str, Any]:
+    """Train EvolvedSAC with ``walker_perf_sg`` and log :func:`gradient_terms` as it learns."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.monitor import Monitor
+
+    from metapg_gp.envs.registry import get_env_spec
+    from metapg_gp.train.sb3 import EvolvedSAC
+
+    spec = get_env_spec("walker")
+    hp = spec.hyperparams
+    log: list[dict[str, float]] = []
+
+    class Probe(BaseCallback):
+        def _on_step(self) -> bool:
+            n = self.model.num_timesteps
+            if n > hp.learning_starts and n % GRADIENT_EVERY == 0:
+                log.append({"step": n, **gradient_terms(self.model)})
+            return True
+
+    env = Monitor(spec.make(seed=seeds[0]))
+    model = EvolvedSAC("MlpPolicy", env, loss=_walker_variant(stop_target=True, min_q=False),
+                       reward_scale=hp.reward_scale, buffer_size=hp.buffer_size,
+                       learning_starts=hp.learning_starts, batch_size=hp.batch_size,
+                       tau=hp.tau, learning_rate=hp.learning_rate, gamma=hp.gamma,
+                       seed=seeds[0], policy_kwargs={"net_arch": list(hp.hidden)})
+    start = time.monotonic()
+    model.learn(episodes * spec.episode_length, callback=Probe())
+    return {"arm": "gradients", "seeds": seeds[:1], "episodes": episodes,
+            "train_returns": [list(map(float, env.get_episode_rewards()))],
+            "gradient_terms": log, "wall_s": time.monotonic() - start}
 
 
 def _cpu_s() -> float:
@@ -116,6 +181,14 @@ def main(argv: list[str] | None = None) -> int:
         path = out / f"{arm}.json"
         if path.exists():
             print(f"{arm}: done already ({path})", flush=True)
+            continue
+        if arm == "gradients":
+            res = run_gradients(list(a.seeds), a.episodes)
+            path.write_text(json.dumps(res, indent=1))
+            for row in res["gradient_terms"]:
+                print(f"gradients step {row['step']}: |g_now| {row['norm_now']:.3g} |g_next| "
+                      f"{row['norm_next']:.3g} cosine {row['cosine']:.3f} kept "
+                      f"{row['kept']:.3f}", flush=True)
             continue
         res = run_arm(arm, list(a.seeds), a.episodes, a.eval_episodes)
         path.write_text(json.dumps(res, indent=1))
