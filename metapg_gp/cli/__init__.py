@@ -52,6 +52,13 @@ def user_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+BACKEND_HELP = "Where evaluations run: serial, process (local pool) or ray."
+WORKERS_HELP = "Worker processes (process) or local Ray CPUs (default: all CPUs)."
+ADDRESS_HELP = "Address of a Ray cluster to join (with --backend ray)."
+THREADS_HELP = ("Torch threads per evaluation (default 1: more threads spin-wait and collapse "
+                "on a busy machine; parallelism comes from --workers).")
+
+
 def at_least(value: int | None, minimum: int, option: str) -> int | None:
     """``value`` if it is None or ``>= minimum``; else a one-line :class:`UserError`."""
     if value is not None and value < minimum:
@@ -64,5 +71,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     app(args=list(sys.argv[1:] if argv is None else argv), prog_name="metapg")
 
 
-# Register the commands on ``app`` (the modules import ``app`` from here).
-from metapg_gp.cli import commands, reproduce, transfer, tune  # noqa: E402,F401,I001
+# The commands, in the order ``metapg --help`` lists them (the modules import from here).
+from metapg_gp.cli import bench, evolve, inspect, train  # noqa: E402,I001
+
+for _name, _command in (
+        ("zoo", inspect.zoo_cmd), ("show", inspect.show_cmd), ("envs", inspect.envs_cmd),
+        ("evolve", evolve.evolve_cmd), ("resume", evolve.resume_cmd),
+        ("validate", evolve.validate_cmd), ("test", evolve.meta_test_cmd),
+        ("merge", evolve.merge_cmd), ("plot", inspect.plot_cmd),
+        ("presets", inspect.presets_cmd), ("train", train.train_cmd)):
+    app.command(_name)(_command)
+for _name, _script, _doc in bench.BENCHMARKS:
+    bench_app.command(_name, context_settings=bench.PASS_ARGS)(bench.forwarder(_script, _doc))
+
+from metapg_gp.cli import reproduce, transfer, tune  # noqa: E402,F401,I001

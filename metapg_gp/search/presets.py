@@ -1,4 +1,5 @@
-"""Named run settings (one table): a quick Pendulum smoke run and the paper's sizes.
+"""Named run settings (one table): a quick Pendulum smoke run and the paper's sizes, and the
+config of a new run resolved from a preset, a TOML file and overrides (:func:`resolve_config`).
 
 Paper Sec. 4 "Meta-training details": population 1,000, graphs of at most 60 nodes, 10 seeds
 per phase, ~100K evaluated graphs per experiment on RWRL/Gym (Brax: population 100, 80
@@ -10,7 +11,9 @@ the "quick" training budget and still show a front; the budgets themselves are i
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from metapg_gp.errors import ConfigError
@@ -114,6 +117,49 @@ def get_preset(name: str) -> Preset:
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; expected one of: {', '.join(PRESETS)}")
     return PRESETS[name]
+
+
+def resolve_config(preset: str | None = None, *, seeds: int | None = None,
+                   toml: str | Path | None = None,
+                   overrides: Mapping[str, Any] | None = None) -> EvolutionConfig:
+    """The checked config of a new run: preset < TOML file < overrides (``metapg evolve``).
+
+    Args:
+        preset: Preset name (default :data:`DEFAULT_PRESET`).
+        seeds: Seeds per phase of the preset (None: the preset's). Applied to the preset, so
+            seed lists in the TOML file win over it.
+        toml: A TOML file of :class:`EvolutionConfig` fields over the preset's.
+        overrides: Fields over the file's (:class:`EvolutionConfig` names and types, as
+            :meth:`EvolutionConfig.from_dict` checks them); None values are ignored.
+
+    Returns:
+        The config with ``protocol`` pinned to the protocol the budget evaluates (the cache
+        keys hold it by name), its env, budget, protocol and hurdle env known, its evaluator
+        loadable and its ``cache_from`` run directories readable.
+
+    Raises:
+        ConfigError: one line naming the bad preset, file, setting or value.
+        StoreError: a ``cache_from`` directory that is not a readable run store.
+    """
+    from metapg_gp.envs import get_env_spec
+    from metapg_gp.scoring.budgets import get_budget
+    from metapg_gp.search.store import RunStore
+    from metapg_gp.search.tasks import load_evaluator
+
+    config = get_preset(preset or DEFAULT_PRESET).config(seeds=seeds)
+    if toml is not None:
+        config = EvolutionConfig.from_toml(toml, **config.to_dict())
+    given = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if given:
+        config = EvolutionConfig.from_dict({**config.to_dict(), **given}, where="overrides")
+    spec = get_budget(config.budget).spec(config.env, protocol=config.protocol)
+    config = config.with_(protocol=spec.protocol)
+    if config.hurdle_env is not None:
+        get_env_spec(config.hurdle_env)
+    load_evaluator(config.evaluator)
+    for d in config.cache_from:
+        RunStore.open(d, readonly=True).close()
+    return config
 
 
 def describe_presets() -> str:
