@@ -25,7 +25,6 @@ with ``--only squash|compile|processes|vector-env|adam``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -39,15 +38,23 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from benchmarks.settings import command, flags, parse_settings, pop_switch
+
 
 @dataclasses.dataclass
 class Args:
+    """Benchmark settings."""
+
     seeds: int = 10
+    """lockstep seeds"""
     hidden: int = 256
+    """hidden units of both networks' two layers"""
     updates: int = 200
     """timed updates per round"""
     rounds: int = 3
+    """timing rounds; each measurement keeps its best"""
     threads: int = 2
+    """torch threads"""
     only: str = ""
     """one of squash, compile, processes, vector-env, adam (empty: all)"""
 
@@ -110,7 +117,7 @@ def bench_squash(args: Args) -> dict[str, float]:
 
 def bench_compile(args: Args) -> dict[str, float]:
     from metapg_gp.language.nets import LossInputs
-    from metapg_gp.train.learner import _grads
+    from metapg_gp.train.learner import loss_grads
     from metapg_gp.train.stacked import StackedNetworks, detached
 
     lock = _trainer(args.seeds, args.hidden, args.threads)
@@ -137,10 +144,10 @@ def bench_compile(args: Args) -> dict[str, float]:
                     lock._noise[k].normal_(generator=gen)
                 loss = critic_c(detached(params.actor), params.critic, detached(params.target),
                                 batch, lock._noise)
-                learner.critic_opt.step(_grads(loss, params.critic))
+                learner.critic_opt.step(loss_grads(loss, params.critic))
                 loss = policy_c(params.actor, detached(params.critic), detached(params.target),
                                 batch, lock._noise)
-                learner.actor_opt.step(_grads(loss, params.actor))
+                learner.actor_opt.step(loss_grads(loss, params.actor))
                 torch._foreach_lerp_(learner._target, learner._critic_alias, learner.tau)
 
     t = time.perf_counter()
@@ -167,9 +174,8 @@ def _worker(args: Args) -> float:
 def _spawn(args: Args, seeds: int, threads: int, copies: int) -> float:
     """Sum of ``copies`` concurrent worker processes' rates."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
-    flags = ["--seeds", str(seeds), "--hidden", str(args.hidden), "--updates",
-             str(args.updates), "--rounds", str(args.rounds), "--threads", str(threads)]
-    procs = [subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", *flags],
+    worker = flags(dataclasses.replace(args, seeds=seeds, threads=threads, only=""))
+    procs = [subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", *worker],
                               stdout=subprocess.PIPE, text=True, env=env)
              for _ in range(copies)]
     outs = [p.communicate()[0] for p in procs]
@@ -290,14 +296,8 @@ def format_part(name: str, r: dict[str, float], args: Args) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        kind = str if f.name == "only" else int
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    ns = vars(parser.parse_args(argv))
-    worker = ns.pop("worker")
-    args = Args(**ns)
+    argv, worker = pop_switch(argv, "--worker")  # a process of the ``processes`` part
+    args = parse_settings(Args, argv, __doc__)
     if worker:
         torch.set_num_threads(args.threads)
         print(json.dumps({"rate": _worker(args)}))
@@ -311,8 +311,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(format_part(name, fn(args), args), flush=True)
     finally:
         torch.set_num_threads(prev)
-    print("command: python benchmarks/bench_alternatives.py " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(args).items() if v != ""))
+    print(f"command: {command('bench_alternatives', args)}")
     return 0
 
 

@@ -3,7 +3,7 @@
 # what is measured
 Wall time of ``metapg_gp.scoring.evaluate.evaluate("sac", "pendulum", seeds=0..9,
 budget="paper", hurdle=False, protocol=P)`` with ``P = --protocol`` (default
-``train200-eval200``, Pendulum-v1's 200-step episodes, so figures compare with milestone 1's;
+``train200-eval200``, Pendulum-v1's 200-step episodes, as the first figures;
 the paper protocol, ``train2000-eval2000``, is ten times the steps): 10 seeds trained in
 lockstep for the paper's 100 episodes (20,000 steps, learning from 10,000 samples, 256x256,
 batch 64), then deterministic evaluation of every seed on the training config plus the 12 + 12
@@ -19,7 +19,6 @@ Run:  python benchmarks/bench_evaluate.py            (about 3-4 minutes on 2 cor
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 from typing import SupportsFloat
@@ -27,6 +26,7 @@ from typing import SupportsFloat
 import gymnasium as gym
 import torch
 
+from benchmarks.settings import command, parse_settings
 from metapg_gp.envs import get_env_spec
 from metapg_gp.scoring.budgets import get_budget
 from metapg_gp.scoring.evaluate import evaluate
@@ -34,11 +34,18 @@ from metapg_gp.scoring.evaluate import evaluate
 
 @dataclasses.dataclass
 class Args:
+    """Benchmark settings."""
+
     seeds: int = 10
-    episodes: int = 20           # evaluation episodes per config
-    train_episodes: int = 100    # the paper's Pendulum budget
+    """seeds trained in lockstep (SB3's one-seed time is multiplied by it)"""
+    episodes: int = 20
+    """evaluation episodes per config"""
+    train_episodes: int = 100
+    """training episodes (the paper's Pendulum budget)"""
     threads: int = 2
-    protocol: str = "train200-eval200"  # both engines use its episode lengths
+    """torch threads (both engines)"""
+    protocol: str = "train200-eval200"
+    """episode-length protocol; both engines use its episode lengths"""
 
 
 class _ScaleReward(gym.RewardWrapper):
@@ -109,11 +116,7 @@ def _run(args: Args) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default),
-                            default=f.default)
-    args = Args(**vars(parser.parse_args(argv)))
+    args = parse_settings(Args, argv, __doc__)
     out = run_benchmark(args)
     print(f"Pendulum, SAC graph, paper budget ({args.train_episodes} training episodes), "
           f"{args.seeds} seeds, 25 configs x {args.episodes} evaluation episodes, "
@@ -126,8 +129,7 @@ def main(argv: list[str] | None = None) -> None:
           f"   (f_perf seed 0: {out['sb3_f_perf_seed0']:.3f})")
     print(f"{'SB3 SAC, x' + str(args.seeds) + ' seeds (scaled)':<34} {out['sb3_scaled_s']:>9.1f}")
     print(f"speed-up: {out['speedup']:.1f}x   (targets: <= 90 s and >= 10x)")
-    print("command: python benchmarks/bench_evaluate.py "
-          + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()))
+    print(f"command: {command('bench_evaluate', args)}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Is the quick budget a faithful proxy of the paper budget? (issue "Search at scale", 6)
+"""Is the quick budget a faithful proxy of the paper budget?
 
 Run: ``python benchmarks/bench_proxy.py`` or ``metapg bench proxy`` (``--out DIR`` writes the
 table and a scatter plot; cells live in a run store, ``--run-dir``, so a killed run resumes).
@@ -15,30 +15,43 @@ score (below every working one) in both rankings.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import random
 import sys
 from pathlib import Path
 from typing import Any
 
+from benchmarks.settings import command, parse_settings
+
 
 @dataclasses.dataclass
 class Args:
+    """Benchmark settings."""
+
     env: str = "pendulum"
+    """registered env name"""
     seeds: int = 3
+    """seeds per cell (the same seeds under both budgets)"""
     mutants: int = 20
+    """random mutants of the padded SAC warm start, beside the nine zoo losses"""
     seed: int = 0
+    """seed of the mutants"""
     protocol: str = ""
     """protocol of the paper-budget cells (empty: the env's paper protocol)"""
     quick_protocol: str = ""
     """protocol of the quick-budget cells (empty: the env's paper protocol)"""
     workers: int = 2
+    """evaluation workers"""
     backend: str = "process"
+    """serial, process or ray"""
     run_dir: str = "runs/proxy"
+    """run store of the cells (a killed run resumes from it)"""
     out: str = ""
+    """folder for the table, JSON and scatter plot (empty: print only)"""
     quick_budget: str = "quick"
+    """the cheap budget"""
     paper_budget: str = "paper"
+    """the budget it stands in for"""
     evaluator: str = ""
     """evaluator import path (default: the real evaluate; tests pass the surrogate)"""
 
@@ -65,10 +78,10 @@ def losses(args: Args) -> list[tuple[str, Any]]:
 
 def run(args: Args) -> dict[str, Any]:
     from metapg_gp.reports.reproduce import default_seeds
-    from metapg_gp.search.backends import make_backend, run_task
-    from metapg_gp.search.cache import CachedEvaluation, EvalSpec
-    from metapg_gp.search.config import DEFAULT_EVALUATOR
+    from metapg_gp.search.backends import make_backend
+    from metapg_gp.search.cache import CachedEvaluation
     from metapg_gp.search.store import RunStore
+    from metapg_gp.search.tasks import DEFAULT_EVALUATOR, EvalSpec
 
     seeds = default_seeds(args.seeds)
     graphs = losses(args)
@@ -87,7 +100,7 @@ def run(args: Args) -> dict[str, Any]:
     store = (RunStore.open(run_dir) if (run_dir / "run.sqlite").exists()
              else RunStore.create(run_dir, {"format": "metapg-proxy/1"}))
     with store, make_backend(args.backend, workers=args.workers) as be:
-        cache = CachedEvaluation(quick, store=store, map=be.map, evaluate=run_task)
+        cache = CachedEvaluation(quick, store=store, map=be.map)
         items = [g for _, g in graphs] * 2
         outcomes = cache(items, specs=[quick] * len(graphs) + [paper] * len(graphs),
                          on_item=lambda o: print(f"  {o.source} {o.record.status.value} "
@@ -143,9 +156,9 @@ def format_result(res: dict[str, Any], args: Args) -> str:
 
 
 def _plot(res: dict[str, Any], path: Path) -> Path:
-    from metapg_gp.reports.plots import _figure, _save
+    from metapg_gp.reports.plots import new_figure, save_figure
 
-    fig = _figure(2)
+    fig = new_figure(2)
     for j, m in enumerate(("f_perf_adj", "f_gen_adj")):
         ax = fig.add_subplot(1, 2, j + 1)
         ok = [r for r in res["table"] if r["quick_status"] == r["paper_status"] == "ok"]
@@ -157,28 +170,23 @@ def _plot(res: dict[str, Any], path: Path) -> Path:
         ax.set(xlabel=f"quick budget {m}", ylabel=f"paper budget {m}",
                title=f"Spearman rho {rho:.2f} (p={p:.1g}); failures not drawn")
         ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        kind = int if str(f.type) == "int" else str
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    args = Args(**vars(parser.parse_args(argv)))
+    args = parse_settings(Args, argv, __doc__)
     res = run(args)
     text = format_result(res, args)
     print(text)
-    command = "python benchmarks/bench_proxy.py " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(args).items() if v != "")
-    print(f"command: {command}")
+    rerun = command("bench_proxy", args)
+    print(f"command: {rerun}")
     if args.out:
         import json
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "proxy.json").write_text(json.dumps(res, indent=1) + "\n")
-        (out / "proxy.txt").write_text(text + f"\ncommand: {command}\n")
+        (out / "proxy.txt").write_text(text + f"\ncommand: {rerun}\n")
         print(f"wrote {_plot(res, out / 'proxy.png')}")
     return 0
 

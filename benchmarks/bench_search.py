@@ -30,7 +30,6 @@ Run: ``python benchmarks/bench_search.py`` or ``metapg bench search`` (``--part 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -40,21 +39,31 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.settings import command, parse_settings
+
 
 @dataclasses.dataclass
 class Args:
+    """Benchmark settings."""
+
     part: str = ""
     """schedules, ray or methods (empty: all)"""
     minutes: float = 8.0
     """wall time per schedule (schedules part)"""
     workers: int = 2
+    """process-backend workers (schedules and methods parts)"""
     population: int = 12
+    """NSGA-II population (and regularized evolution's batch of children)"""
     seed: int = 0
+    """run seed (repeat k of the methods part uses seed + k)"""
     ray_workers: int = 8
+    """Ray workers (ray part)"""
     ray_minutes: float = 1.5
+    """wall time per schedule (ray part)"""
     mix: str = "0.77,0.6,6.0"
     """rejection fraction, seconds per rejection, seconds per full evaluation (ray part)"""
     repeats: int = 3
+    """runs per method (methods part)"""
     evaluations: int = 40
     """trained evaluations per run (methods part)"""
     tournament: int = 4
@@ -62,9 +71,9 @@ class Args:
     remutate: int = 3
     """re-mutation tries of the nsga2-remutate method (methods part)"""
     evaluator: str = ""
-    """evaluator import path for schedules/methods (default: the real evaluate; tests pass
-    the surrogate)"""
+    """evaluator import path, schedules and methods parts (empty: the real evaluate)"""
     out: str = ""
+    """folder for the tables, JSON and plots (empty: print only)"""
 
 
 PARTS = ("schedules", "ray", "methods")
@@ -100,14 +109,14 @@ def _open_ended(preset: Any, **overrides: Any) -> Any:
 
 def _run(config: Any, backend: Any, seconds: float | None = None,
          kind: type | None = None) -> dict[str, Any]:
-    from metapg_gp.search.evolve import schedule_class
+    from metapg_gp.search.schedule import loop_class
     from metapg_gp.search.store import RunStore
 
     with tempfile.TemporaryDirectory() as d:
         store = RunStore.create(Path(d) / "run", config.to_dict())
         callbacks = [] if seconds is None else [_WallClock(seconds)]
-        loop = (kind or schedule_class(config))(config, store=store, backend=backend,
-                                               callbacks=callbacks)
+        loop = (kind or loop_class(config))(config, store=store, backend=backend,
+                                            callbacks=callbacks)
         start = time.monotonic()
         loop.run()
         wall = time.monotonic() - start
@@ -286,9 +295,9 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
 def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:
     import numpy as np
 
-    from metapg_gp.reports.plots import _figure, _save
+    from metapg_gp.reports.plots import new_figure, save_figure
 
-    fig = _figure(1, width=6.0)
+    fig = new_figure(1, width=6.0)
     ax = fig.add_subplot(1, 1, 1)
     grid = np.arange(0, args.evaluations + 1)
     for i, (method, runs) in enumerate(res.items()):
@@ -301,15 +310,11 @@ def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:
     ax.set_title("quick Pendulum preset: band = min..max over repeats", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        kind = {"int": int, "float": float}.get(str(f.type), str)
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    args = Args(**vars(parser.parse_args(argv)))
+    args = parse_settings(Args, argv, __doc__)
     if args.part and args.part not in PARTS:
         raise SystemExit(f"--part must be one of {', '.join(PARTS)}, got {args.part!r}")
     fns = {"schedules": bench_schedules, "ray": bench_ray, "methods": bench_methods}
@@ -318,16 +323,15 @@ def main(argv: list[str] | None = None) -> int:
         if not args.part or args.part == name:
             results[name] = fns[name](args)
             print(format_part(name, results[name], args), flush=True)
-    command = "python benchmarks/bench_search.py " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(args).items() if v != "")
-    print(f"command: {command}")
+    rerun = command("bench_search", args)
+    print(f"command: {rerun}")
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         for name, res in results.items():
             (out / f"search-{name}.json").write_text(json.dumps(res, indent=1) + "\n")
             (out / f"search-{name}.txt").write_text(format_part(name, res, args) +
-                                                     f"\ncommand: {command}\n")
+                                                     f"\ncommand: {rerun}\n")
         if "methods" in results:
             print(f"wrote {_plot_methods(results['methods'], out / 'search-methods.png', args)}")
         if "schedules" in results:

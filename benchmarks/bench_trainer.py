@@ -38,7 +38,6 @@ so no engine is measured with a handicap the other does not have.
 """
 
 
-import argparse
 import dataclasses
 import functools
 import json
@@ -53,6 +52,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+
+from benchmarks.settings import command, flags, parse_settings, pop_switch
 
 
 @dataclass
@@ -70,12 +71,15 @@ class Args:
     threads: int = 2
     """torch threads (all engines)"""
     batch_size: int = 64
+    """replay batch per update"""
     hidden: int = 256
+    """hidden units of both networks' two layers"""
     fill: int = 2000
     """transitions in each replay buffer before timing"""
     e2e_steps: int = 600
     """env steps per seed for the end-to-end measurement (0 = skip)"""
     flush_denormal: bool = True
+    """flush denormal floats to zero (metapg_gp.train.runtime), for every engine"""
     tune_malloc: bool = True
     """raise glibc's mmap/trim thresholds (metapg_gp.train.runtime), for every engine"""
     stock: bool = True
@@ -83,6 +87,7 @@ class Args:
     profile_updates: int = 50
     """lockstep updates under torch.profiler for the time breakdown (0 = skip)"""
     seed: int = 0
+    """seed of the networks and the replay fill"""
 
 
 def sac_update_flops(obs_dim: int, act_dim: int, hidden: int, batch: int,
@@ -181,7 +186,7 @@ def _sb3_models(args: Args) -> tuple[Any, Any, dict[str, Any]]:
 
 def stock_sb3_updates_per_s(args: Args) -> float:
     """SB3 SAC updates/s in a fresh process with no runtime tuning (stock settings)."""
-    cmd = [sys.executable, os.path.abspath(__file__), "--stock-sb3", *_flags(args).split()]
+    cmd = [sys.executable, os.path.abspath(__file__), "--stock-sb3", *flags(args)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     return float(json.loads(out.strip().splitlines()[-1])["sb3_stock"])
 
@@ -343,35 +348,16 @@ def format_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _flags(args: Args) -> str:
-    return " ".join(f"--{k.replace('_', '-')} {v}" if not isinstance(v, bool)
-                    else f"--{'' if v else 'no-'}{k.replace('_', '-')}"
-                    for k, v in dataclasses.asdict(args).items())
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        flag = f"--{f.name.replace('_', '-')}"
-        if f.type in (bool, "bool"):
-            p.add_argument(flag, default=f.default, action=argparse.BooleanOptionalAction)
-        else:
-            p.add_argument(flag, type=int, default=f.default)
-    p.add_argument("--stock-sb3", action="store_true", help=argparse.SUPPRESS)
-    return p
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry (``metapg bench trainer`` passes its remaining arguments here)."""
-    ns = vars(_parser().parse_args(argv))
-    stock_only = ns.pop("stock_sb3")
-    args = Args(**ns)
+    argv, stock_only = pop_switch(argv, "--stock-sb3")
+    args = parse_settings(Args, argv, __doc__)
     if stock_only:  # the subprocess of stock_sb3_updates_per_s
         print(json.dumps({"sb3_stock": _stock_sb3(args)}))
         return 0
     res = run_benchmark(args)
     print(format_table(res))
-    print(f"\nre-run: python benchmarks/bench_trainer.py {_flags(args)}")
+    print(f"\nre-run: {command('bench_trainer', args)}")
     return 0
 
 

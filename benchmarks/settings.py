@@ -27,12 +27,12 @@ def parse_settings(cls: type[T], argv: Sequence[str] | None, doc: str | None) ->
     Args:
         cls: The script's settings dataclass; every field has a default.
         argv: Command-line arguments (None: ``sys.argv[1:]``).
-        doc: The script's docstring; its first line is the ``--help`` description.
+        doc: The script's docstring; its first paragraph is the ``--help`` description.
 
     Raises:
         SystemExit: ``--help``, or a bad flag or value (tyro prints which and why).
     """
-    description = (doc or "").strip().split("\n")[0]
+    description = " ".join((doc or "").strip().split("\n\n")[0].split())
     return tyro.cli(cls, args=None if argv is None else list(argv), description=description)
 
 

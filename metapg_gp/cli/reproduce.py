@@ -13,7 +13,8 @@ from metapg_gp.cli.argv import command_line
 _BACKEND_HELP = "Where cells run: serial, process (local pool) or ray."
 
 
-def _progress(label: str):  # type: ignore[no-untyped-def]
+def progress_printer(label: str):  # type: ignore[no-untyped-def]
+    """An ``on_item`` callback that prints each finished cell of ``label`` to stderr."""
     start = time.monotonic()
 
     def on_item(outcome) -> None:  # type: ignore[no-untyped-def]
@@ -80,7 +81,7 @@ def scores_cmd(
                             protocol=protocol, backend=be) as repro:
         typer.echo(f"{len(chosen)} rows on {env}, seeds {list(repro.seeds)}, budget {budget}, "
                    f"protocol {repro.protocol}; cells in {run}", err=True)
-        outcomes = repro.run(chosen, on_item=_progress(env))
+        outcomes = repro.run(chosen, on_item=progress_printer(env))
     table = rp.cells(chosen, outcomes, env, repro.kappa)
     lines = rp.table_rows(table)
     notes = [f"ours: mean [95 % bootstrap interval] over seeds {list(repro.seeds)}; budget "
@@ -129,7 +130,7 @@ def protocol_cmd(
             rp.Reproduction(run, env, rp.default_seeds(seeds), budget=budget,
                             backend=be) as repro:
         specs = [repro.spec(row, protocol=n) for n in names]
-        outcomes = repro.run([row] * len(names), on_item=_progress("sac"), specs=specs)
+        outcomes = repro.run([row] * len(names), on_item=progress_printer("sac"), specs=specs)
     episodes = get_budget(budget).eval_episodes
     lines = rp.protocol_lines(env, names, outcomes, repro.seeds, repro.kappa, episodes)
     paper = rp.paper_row(env, "Warm-start SAC")

@@ -32,7 +32,7 @@ def transfer_cmd(
     """The transfer table for ENV: the best performer and best generalizer evolved on each
     other env and SB3 SAC, each tuned on ENV, re-scored on the meta-validation seeds under its
     HPT Perf and HPT Gen configurations, beside the paper's numbers."""
-    from metapg_gp.cli.reproduce import _progress
+    from metapg_gp.cli.reproduce import progress_printer
     from metapg_gp.reports import reproduce as rp
     from metapg_gp.reports import transfer as tr
     from metapg_gp.search.backends import make_backend
@@ -53,7 +53,7 @@ def transfer_cmd(
             if p.missing is not None and p.choice == "hpt-perf":
                 typer.echo(f"  {p.candidate.loss}: {p.missing}; {tr.tune_command(p, env)}",
                            err=True)
-        table = tr.transfer_cells(planned, repro, on_item=_progress(env))
+        table = tr.transfer_cells(planned, repro, on_item=progress_printer(env))
         notes = tr.transfer_notes(env, planned, repro)
     lines = tr.transfer_lines(planned, table)
     title = f"{env}: transfer, ours against the paper (tab:benchmark_{env})"

@@ -37,7 +37,9 @@ def param_label(param: str, env: str = "") -> str:
         param.replace("_", " ")
 
 
-def _figure(ncols: int, nrows: int = 1, width: float = 4.6, height: float = 3.6) -> Any:
+def new_figure(ncols: int, nrows: int = 1, width: float = 4.6, height: float = 3.6) -> Any:
+    """A matplotlib figure of ``ncols`` x ``nrows`` panels of ``width`` x ``height`` inches,
+    drawn off screen (no pyplot state, no display needed)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -46,7 +48,12 @@ def _figure(ncols: int, nrows: int = 1, width: float = 4.6, height: float = 3.6)
     return fig
 
 
-def _save(fig: Any, path: str | Path) -> Path:
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` (folders made, tight layout, 120 dpi); returns the path.
+
+    Raises:
+        MetaPGError: one line when the file cannot be written.
+    """
     out = Path(path)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -105,7 +112,7 @@ def plot_perturbations(per_config: Mapping[str, Mapping[str, Any]], path: str | 
     first = next(iter(usable.values()))
     params = [p for p, c in first.items()
               if not any(isinstance(v, (list, tuple)) for v in c["values"])]
-    fig = _figure(len(params))
+    fig = new_figure(len(params))
     band = f"±1 std over {n_seeds} seeds" if n_seeds else "±1 std over seeds"
     for k, param in enumerate(params):
         ax = fig.add_subplot(1, len(params), k + 1)
@@ -130,7 +137,7 @@ def plot_perturbations(per_config: Mapping[str, Mapping[str, Any]], path: str | 
         ax.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _mean_std(rows: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +163,7 @@ def plot_training_curves(curves: Mapping[str, Sequence[Sequence[float]]], path: 
     usable = merge_same({k: v for k, v in curves.items() if v and min(map(len, v)) > 0})
     if not usable:
         raise MetaPGError("no training curves to plot")
-    fig = _figure(1, width=6.0)
+    fig = new_figure(1, width=6.0)
     ax = fig.add_subplot(1, 1, 1)
     for i, (label, rows) in enumerate(usable.items()):
         m, s = _mean_std(rows)
@@ -169,7 +176,7 @@ def plot_training_curves(curves: Mapping[str, Sequence[Sequence[float]]], path: 
     ax.legend(fontsize=7, title="band: ±1 std over seeds", title_fontsize=7)
     if title:
         ax.set_title(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_diagnostics(logs: Mapping[str, Mapping[str, Any]], path: str | Path, *,
@@ -189,7 +196,7 @@ def plot_diagnostics(logs: Mapping[str, Mapping[str, Any]], path: str | Path, *,
     usable = {k: v for k, v in logs.items() if v and v.get("updates")}
     if not usable:
         raise MetaPGError("no entropy / gradient-norm logs to plot")
-    fig = _figure(2)
+    fig = new_figure(2)
     for j, (key, label) in enumerate((("entropy", "policy entropy (nats)"),
                                       ("actor_grad_norm", "actor gradient L2 norm"))):
         ax = fig.add_subplot(1, 2, j + 1)
@@ -206,7 +213,7 @@ def plot_diagnostics(logs: Mapping[str, Mapping[str, Any]], path: str | Path, *,
         ax.legend(fontsize=7, title="band: ±1 std over seeds", title_fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ---------------------------------------------------------------------------- run plots
@@ -230,7 +237,7 @@ def plot_population(view: Any, path: Path) -> Path:
     reached = _times_reached(view)
     final = [ind.record for ind in view.evo.final_population
              if finite_scores(ind.record, names)]
-    fig = _figure(len(panels), width=5.6, height=4.4)
+    fig = new_figure(len(panels), width=5.6, height=4.4)
     for k, (label, pick) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
         if k == 0:
@@ -273,7 +280,7 @@ def plot_population(view: Any, path: Path) -> Path:
                      fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6.5, loc="upper left")  # fronts lie top right, rejections below
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _times_reached(view: Any) -> dict[str, int]:
@@ -352,7 +359,7 @@ def plot_hypervolume(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: st
     data = {k: v for k, v in data.items() if v["hypervolume"]}
     if not data:
         raise MetaPGError("no hypervolume in the logbook (runs before milestone 2 lack it)")
-    fig = _figure(2)
+    fig = new_figure(2)
     for j, (key, label) in enumerate((("evaluations", "trained evaluations"),
                                       ("cpu_hours", "CPU-hours"))):
         ax = fig.add_subplot(1, 2, j + 1)
@@ -364,7 +371,7 @@ def plot_hypervolume(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: st
         ax.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_run(run_dir: str | Path) -> list[str]:

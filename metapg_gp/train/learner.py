@@ -25,7 +25,7 @@ from metapg_gp.train.optim import StackedAdam
 from metapg_gp.train.stacked import StackedNetworks, StackedParams, detached
 
 
-def _grads(loss: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
+def loss_grads(loss: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
     """Per-seed gradients of the per-seed losses ``[N]`` (zeros where a parameter is unused)."""
     if not loss.requires_grad:
         return [torch.zeros_like(p) for p in params]
@@ -77,13 +77,13 @@ class LockstepLearner:
                 (the paper's analysis figure; same definitions as ``EvolvedSAC``).
         """
         critic_loss = self.loss.critic_loss(self._critic_nets, batch, noise)
-        grads = _grads(critic_loss, self.params.critic)
+        grads = loss_grads(critic_loss, self.params.critic)
         ok = torch.isfinite(critic_loss)
         self._mask(ok, grads, self.params.n_critics)
         self.critic_opt.step(grads)
 
         policy_loss = self.loss.policy_loss(self._policy_nets, batch, noise)
-        grads = _grads(policy_loss, self.params.actor)
+        grads = loss_grads(policy_loss, self.params.actor)
         ok &= torch.isfinite(policy_loss)
         self._mask(ok, grads, 1)
         if entropy_noise is not None:
