@@ -31,18 +31,21 @@ run resumes arm by arm.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import resource
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
-ARMS = ("sb3-sac", "sb3-sac-rs1", "sac", "walker_perf", "walker_perf_sb3", "walker_perf_sg",
-        "walker_perf_sg_min", "gradients")
+from benchmarks.settings import command, parse_settings
+
+Arm = Literal["sb3-sac", "sb3-sac-rs1", "sac", "walker_perf", "walker_perf_sb3", "walker_perf_sg",
+              "walker_perf_sg_min", "gradients"]
+ARMS: tuple[Arm, ...] = get_args(Arm)
 GRADIENT_EVERY = 5000
 GRADIENT_BATCH = 1024
 
@@ -166,17 +169,27 @@ def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> di
     }
 
 
+@dataclasses.dataclass
+class Args:
+    """Diagnosis settings."""
+
+    arms: tuple[Arm, ...] = ARMS
+    """arms to run, in order (see the module docstring)"""
+    seeds: tuple[int, ...] = (0, 1)
+    """training seeds of every arm"""
+    episodes: int = 50
+    """training episodes of 1,000 steps"""
+    eval_episodes: int = 3
+    """deterministic evaluation episodes per seed of the final policy"""
+    out: str = "runs/walker-diagnosis"
+    """folder of the arms' JSON files (an arm whose file exists is skipped)"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--eval-episodes", type=int, default=3)
-    p.add_argument("--out", default="runs/walker-diagnosis")
-    a = p.parse_args(argv)
+    a = parse_settings(Args, argv, __doc__)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print("command: python benchmarks/walker_diagnosis.py " + " ".join(sys.argv[1:]), flush=True)
+    print(f"command: {command('walker_diagnosis', a)}", flush=True)
     for arm in a.arms:
         path = out / f"{arm}.json"
         if path.exists():
