@@ -16,7 +16,7 @@ from metapg_gp.reports.plots import plot_run
 from metapg_gp.reports.tables import show_run
 from metapg_gp.scoring.records import EvalResult, Status, failure_score, finite_scores
 from metapg_gp.scoring.surrogate import evaluate as surrogate
-from metapg_gp.search.config import SURROGATE_EVALUATOR, EvolutionConfig
+from metapg_gp.search.config import SCHEDULES, SURROGATE_EVALUATOR, EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution, with_instability
 from metapg_gp.search.nsga import (
     WORST_MINIMIZED,
@@ -29,6 +29,7 @@ from metapg_gp.search.nsga import (
 )
 from metapg_gp.search.phases import merge, meta_test, validate
 from metapg_gp.search.results import RunView
+from metapg_gp.search.schedule import LOOPS, AsyncEvolution, loop_class, open_run, resume_run
 from metapg_gp.search.store import RunStore
 from metapg_gp.zoo import GraphBuilder, sac
 
@@ -251,7 +252,7 @@ def test_merge_repeats(run_dir, tmp_path) -> None:
         assert len(view.evo.population) == 24
         assert view.members and store.get_meta("merged_from")
         with pytest.raises(ValueError, match="cannot be resumed"):
-            Evolution.resume(store)
+            resume_run(store)
     assert (out / "pareto.json").exists()
     with pytest.raises(ValueError, match="differs"):
         bad = tmp_path / "bad"
@@ -298,7 +299,7 @@ def test_crash_mid_generation_then_resume_matches(tmp_path) -> None:
         assert store.last_generation() == 2
         before = {ev.key: ev.created for ev in store.evaluations()}
     with RunStore.open(tmp_path / "r") as store:
-        res = Evolution.resume(store).run()
+        res = resume_run(store).run()
         after = {ev.key: ev.created for ev in store.evaluations()}
     assert all(after[k] == t for k, t in before.items())  # nothing finished was redone
     assert log_rows(list(res.logbook)) == log_rows(list(ref.logbook))
@@ -310,8 +311,24 @@ def test_resume_extends_a_finished_run(tmp_path) -> None:
     long = Evolution(config(generations=5)).run()
     with RunStore.create(tmp_path / "r", config(generations=2).to_dict()) as store:
         Evolution(config(generations=2), store=store).run()
-        res = Evolution.resume(store, generations=5).run()
+        res = resume_run(store, generations=5).run()
     assert log_rows(list(res.logbook)) == log_rows(list(long.logbook))
+
+
+def test_one_table_picks_the_loop_of_a_stored_run(tmp_path) -> None:
+    """Every schedule a config accepts has a loop in the table, and a stored run is opened
+    and resumed with its own schedule's loop."""
+    assert set(LOOPS) == set(SCHEDULES)
+    assert loop_class(config()) is Evolution
+    assert loop_class(config(schedule="async")) is AsyncEvolution
+    for schedule, kind in LOOPS.items():
+        cfg = config(generations=1, schedule=schedule)
+        with RunStore.create(tmp_path / schedule, cfg.to_dict()) as store:
+            loop_class(cfg)(cfg, store=store).run()
+            opened, resumed = open_run(store), resume_run(store, generations=2)
+            assert type(opened) is kind and type(resumed) is kind
+            assert opened.generation == resumed.generation == 1
+            assert resumed.run().generation == 2
 
 
 def test_evaluation_budget_stops_the_run() -> None:

@@ -11,13 +11,9 @@ from pathlib import Path
 import pytest
 
 from metapg_gp.scoring.records import Status
-from metapg_gp.search.backends import (
-    EvalTask,
-    ProcessBackend,
-    RayBackend,
-    run_task,
-)
+from metapg_gp.search.backends import ProcessBackend, RayBackend
 from metapg_gp.search.config import SURROGATE_EVALUATOR
+from metapg_gp.search.tasks import EvalTask, run_task
 from metapg_gp.zoo import sac
 
 ray = pytest.importorskip("ray")

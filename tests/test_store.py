@@ -12,8 +12,8 @@ import pytest
 from metapg_gp.genome.graph import pad
 from metapg_gp.genome.mutation import mutate
 from metapg_gp.scoring.records import EvalResult, Status
-from metapg_gp.search.backends import SerialBackend, run_task
-from metapg_gp.search.cache import CachedEvaluation, EvalSpec
+from metapg_gp.search.backends import SerialBackend
+from metapg_gp.search.cache import CachedEvaluation
 from metapg_gp.search.config import SURROGATE_EVALUATOR
 from metapg_gp.search.store import (
     Member,
@@ -22,6 +22,7 @@ from metapg_gp.search.store import (
     rng_state_from_json,
     rng_state_to_json,
 )
+from metapg_gp.search.tasks import EvalSpec, EvalTask, run_task
 from metapg_gp.zoo import GraphBuilder, sac
 
 SPEC = EvalSpec(env="pendulum", seeds=(0, 1), budget="quick", evaluator=SURROGATE_EVALUATOR)
@@ -112,7 +113,7 @@ def _graphs(n: int) -> list:
 
 def test_cache_invalid_duplicates_and_generations() -> None:
     store, counting = RunStore(":memory:"), CountingMap()
-    engine = CachedEvaluation(SPEC, store=store, map=counting, evaluate=run_task)
+    engine = CachedEvaluation(SPEC, store=store, map=counting)
     b = GraphBuilder()
     dead = b.build(b.op("mean_all", b.r), b.op("mean_all", b.r))  # no learning signal
     padded = [pad(sac(), random.Random(i)) for i in range(3)]   # same fingerprint
@@ -127,7 +128,7 @@ def test_cache_invalid_duplicates_and_generations() -> None:
     assert engine(padded[:1], generation=0)[0].source == "evaluated"
     # ... once: a later batch of the same generation (Q_0 after P_0) gets a cache hit
     assert engine(padded[:1], generation=0)[0].source == "cache"
-    fresh = CachedEvaluation(SPEC, store=store, map=counting, evaluate=run_task)
+    fresh = CachedEvaluation(SPEC, store=store, map=counting)
     assert fresh(padded[:1], generation=0, count=False)[0].source == "evaluated"
     assert fresh(padded[:1], generation=0)[0].source == "evaluated", "a look-up counts nothing"
     assert len(counting.tasks) == 1
@@ -136,11 +137,11 @@ def test_cache_invalid_duplicates_and_generations() -> None:
 def test_cache_across_stores_and_merge_import(tmp_path) -> None:
     graphs = _graphs(4)
     with RunStore.create(tmp_path / "a", {"x": 1}) as a:
-        CachedEvaluation(SPEC, store=a, map=SerialBackend().map, evaluate=run_task)(graphs)
+        CachedEvaluation(SPEC, store=a, map=SerialBackend().map)(graphs)
         n_a = a.count_evaluations()
     counting = CountingMap()
     with RunStore.create(tmp_path / "b", {"x": 1}) as b:
-        engine = CachedEvaluation(SPEC, store=b, map=counting, evaluate=run_task,
+        engine = CachedEvaluation(SPEC, store=b, map=counting,
                                   cache_from=[str(tmp_path / "a")])
         out = engine(graphs)
         assert not counting.tasks and all(o.source in ("cache", "invalid") for o in out)
@@ -148,7 +149,7 @@ def test_cache_across_stores_and_merge_import(tmp_path) -> None:
         assert {ev.source for ev in b.evaluations()} <= {"imported", "invalid"}
         other_seeds = EvalSpec(env="pendulum", seeds=(1000,), budget="quick",
                                evaluator=SURROGATE_EVALUATOR, phase="validate")
-        CachedEvaluation(other_seeds, store=b, map=counting, evaluate=run_task)(graphs[:1])
+        CachedEvaluation(other_seeds, store=b, map=counting)(graphs[:1])
         assert len(counting.tasks) == 1, "other seeds are another key"
     with RunStore.create(tmp_path / "c", {"x": 1}) as c, RunStore.open(tmp_path / "b") as b:
         assert c.import_evaluations(b) == b.count_evaluations()
@@ -165,14 +166,12 @@ def test_worker_failure_becomes_a_record() -> None:
         return out
 
     store = RunStore(":memory:")
-    out = CachedEvaluation(SPEC, store=store, map=broken_map, evaluate=run_task)([sac()])
+    out = CachedEvaluation(SPEC, store=store, map=broken_map)([sac()])
     assert out[0].record.status is Status.ERROR and "worker died" in out[0].record.error
     assert json.loads(store.db.execute("SELECT record FROM evaluations").fetchone()[0])
 
 
 def test_run_task_never_raises() -> None:
-    from metapg_gp.search.backends import EvalTask
-
     bad = run_task(EvalTask(graph_json="{", env="pendulum", seeds=(0,), budget="quick",
                             evaluator=SURROGATE_EVALUATOR))
     assert bad.status is Status.ERROR and "malformed graph JSON" in bad.error

@@ -31,9 +31,9 @@ def trial_lines(result: Any) -> list[dict[str, str]]:
     the trial was chosen as.
 
     Args:
-        result: A :class:`~metapg_gp.search.tune.TuningResult`.
+        result: A :class:`~metapg_gp.search.tuning.results.TuningResult`.
     """
-    from metapg_gp.search.tune import CHOICES
+    from metapg_gp.search.tuning.results import CHOICES
 
     labels: dict[int, list[str]] = {}
     for key, label, _, _ in CHOICES:
@@ -55,7 +55,7 @@ def trial_lines(result: Any) -> list[dict[str, str]]:
 
 def chosen_json(result: Any) -> dict[str, Any]:
     """The chosen configurations with their trial and tuning-seed scores, and the settings."""
-    from metapg_gp.search.tune import CHOICES
+    from metapg_gp.search.tuning.results import CHOICES
 
     out: dict[str, Any] = {"config": result.config.to_dict(), "trials": len(result.rows),
                            "finished": result.finished}
@@ -69,7 +69,7 @@ def chosen_json(result: Any) -> dict[str, Any]:
 
 def write_outputs(result: Any) -> list[Path]:
     """``trials.csv``, ``trials.md`` and ``chosen.json`` in the run directory."""
-    from metapg_gp.reports.reproduce import write_table
+    from metapg_gp.reports.tables import write_table
 
     cfg = result.config
     title = f"{cfg.loss} tuned on {cfg.env}: {len(result.rows)} trials ({cfg.sampler})"
@@ -80,7 +80,7 @@ def write_outputs(result: Any) -> list[Path]:
 
 
 def notes(result: Any) -> list[str]:
-    from metapg_gp.search.tune import tuning_seeds
+    from metapg_gp.search.tuning.spaces import tuning_seeds
 
     cfg = result.config
     return [f"tuning seeds {list(tuning_seeds(cfg.seeds))}, budget {cfg.budget}, protocol "
@@ -125,36 +125,38 @@ def tune_cmd(
 ) -> None:
     """Tune LOSS's hyperparameters on ENV over the paper's grid (App. E.3) and name the HPT Perf
     and HPT Gen configurations; a killed tuning resumes when the command is repeated."""
-    from metapg_gp.search import tune as tn
-    from metapg_gp.search.backends import load_evaluator, make_backend
-    from metapg_gp.search.config import DEFAULT_EVALUATOR
+    from metapg_gp.search.tuning import config as tc
+    from metapg_gp.search.tuning.results import CHOICES, TrialRow
+    from metapg_gp.search.tuning.study import Tuning
+    from metapg_gp.search.backends import make_backend
+    from metapg_gp.search.tasks import DEFAULT_EVALUATOR, load_evaluator
     from metapg_gp.zoo import ZOO
 
     at_least(trials, 1, "--trials")
     at_least(seeds, 1, "--seeds")
     at_least(workers, 1, "--workers")
-    if loss not in ZOO and loss not in tn.BASELINE_LOSSES and not loss.endswith(".json"):
+    if loss not in ZOO and loss not in tc.BASELINE_LOSSES and not loss.endswith(".json"):
         raise fail(f"{loss!r} is not a zoo name ({', '.join(ZOO)}), a baseline "
-                   f"({', '.join(tn.BASELINE_LOSSES)}) or a .json graph file")
+                   f"({', '.join(tc.BASELINE_LOSSES)}) or a .json graph file")
     if loss.endswith(".json") and not Path(loss).is_file():
         raise fail(f"graph file {loss} does not exist")
     load_evaluator(evaluator or DEFAULT_EVALUATOR)
-    config = tn.TuneConfig(loss=loss, env=env, sampler=sampler, trials=trials, seeds=seeds,
+    config = tc.TuneConfig(loss=loss, env=env, sampler=sampler, trials=trials, seeds=seeds,
                            budget=budget, protocol=protocol, seed=seed,
-                           batch=tn.default_batch(backend, workers),
+                           batch=tc.default_batch(backend, workers),
                            evaluator=evaluator or DEFAULT_EVALUATOR)
-    where = Path(run_dir or f"runs/tune/{tn.run_dir_name(loss, env)}")
+    where = Path(run_dir or f"runs/tune/{tc.run_dir_name(loss, env)}")
     resuming = (where / "run.sqlite").exists()
     start = time.monotonic()
 
-    def on_trial(row: tn.TrialRow) -> None:
+    def on_trial(row: TrialRow) -> None:
         if not quiet:
             state = row.status if row.status == "ok" else f"failed ({row.status}: {row.error})"
             typer.echo(f"  [{time.monotonic() - start:7.0f} s] trial {row.number}: {state}  "
                        f"{_describe(row)}", err=True)
 
     with make_backend(backend, workers=workers, address=address) as be, \
-            tn.Tuning(where, config, backend=be) as tuning:
+            Tuning(where, config, backend=be) as tuning:
         told = tuning.result().finished if resuming else 0
         cfg = tuning.config
         typer.echo(f"{'resuming' if resuming else 'tuning'} {cfg.loss} on {cfg.env} in {where}: "
@@ -169,13 +171,13 @@ def tune_cmd(
         result = tuning.run(on_trial=on_trial, on_batch=write_outputs)
     paths = write_outputs(result)
     title = f"{result.config.loss} tuned on {result.config.env}"
-    from metapg_gp.reports.reproduce import markdown
+    from metapg_gp.reports.tables import markdown
 
     typer.echo(markdown(trial_lines(result), title, notes(result)))
     typer.echo("")
     if not result.chosen:
         typer.echo("no trial succeeded: nothing to choose")
-    for key, label, _, _ in tn.CHOICES:
+    for key, label, _, _ in CHOICES:
         if key in result.chosen:
             typer.echo(f"{label}: {_describe(result.chosen[key])}")
     for p in paths:
@@ -184,6 +186,6 @@ def tune_cmd(
     if cfg.loss == "sb3-sac":
         typer.echo(f"re-score HPT Perf / Gen on the meta-validation seeds: metapg reproduce "
                    f"scores --env {cfg.env} --tuning {where}", err=True)
-    if where.name == tn.run_dir_name(cfg.loss, cfg.env):
+    if where.name == tc.run_dir_name(cfg.loss, cfg.env):
         typer.echo(f"the transfer table finds it: metapg reproduce transfer --env {cfg.env} "
                    f"--tuning-root {where.parent}", err=True)

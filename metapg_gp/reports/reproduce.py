@@ -33,10 +33,11 @@ import numpy as np
 from metapg_gp.errors import ConfigError
 from metapg_gp.reports.paper import Reported, paper_row
 from metapg_gp.scoring.records import EvalResult, Status
-from metapg_gp.search.backends import Backend, SerialBackend, run_task
-from metapg_gp.search.cache import CachedEvaluation, EvalSpec, Outcome
-from metapg_gp.search.config import DEFAULT_EVALUATOR, VALIDATION_SEED_BASE
+from metapg_gp.search.backends import Backend, SerialBackend
+from metapg_gp.search.cache import CachedEvaluation, Outcome
+from metapg_gp.search.config import VALIDATION_SEED_BASE
 from metapg_gp.search.store import RunStore
+from metapg_gp.search.tasks import DEFAULT_EVALUATOR, EvalSpec
 
 PHASE = "reproduce"
 FORMAT = "metapg-reproduce/1"
@@ -213,8 +214,7 @@ class Reproduction:
         from metapg_gp.zoo import get_loss
 
         specs = list(specs) if specs is not None else [self.spec(r) for r in rows]
-        engine = CachedEvaluation(specs[0], store=self.store, map=self.backend.map,
-                                  evaluate=run_task)
+        engine = CachedEvaluation(specs[0], store=self.store, map=self.backend.map)
         return engine([get_loss(r.loss) for r in rows], specs=specs, on_item=on_item)
 
 

@@ -1,126 +1,32 @@
-"""Where evaluations run: ``toolbox.map``-compatible serial, process and Ray backends.
+"""Where work runs: ``toolbox.map``-compatible serial, process and Ray backends.
 
-DESIGN.md "Evaluation backends". An evaluation is a pure function of an :class:`EvalTask`
-(graph JSON, env, seeds, budget, evaluator import path), so a task re-run after a worker
-dies gives the same record (paper Sec. 3.3: individuals are evaluated in parallel). Every
-backend's ``map(fn, items, *, on_result=None, on_error=None)`` returns results in input
-order and calls ``on_result(index, result)`` as each one finishes, so the driver can commit
-every finished evaluation at once. Nothing starts at import: pools and Ray start on first use.
+DESIGN.md "Evaluation backends". A backend runs any picklable callable on any inputs and knows
+nothing about what it computes (the evaluation task is :mod:`metapg_gp.search.tasks`); a
+callable that is a pure function of its input may be re-run after a worker dies (paper
+Sec. 3.3: individuals are evaluated in parallel). Every backend's
+``map(fn, items, *, on_result=None, on_error=None)`` returns results in input order and calls
+``on_result(index, result)`` as each one finishes, so the driver can commit each result as
+soon as it is there. Nothing starts at import: pools and Ray start on first use.
 """
 
 from __future__ import annotations
 
-import importlib
-import inspect
 import os
-import time
-import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
-from functools import cache, partial
+from functools import partial
 from typing import Any, Protocol, TypeVar
 
 from metapg_gp.errors import ConfigError
-from metapg_gp.scoring.records import EvalResult, Status
-from metapg_gp.search.config import DEFAULT_EVALUATOR
 
 BACKENDS = ("serial", "process", "ray")
-# Evaluator paths of milestone 1 (flat layout), so its run stores still resume.
-_MOVED = {"metapg_gp.evaluate:evaluate": DEFAULT_EVALUATOR,
-          "metapg_gp.surrogate:evaluate": "metapg_gp.scoring.surrogate:evaluate",
-          "metapg_gp.surrogate:slow_evaluate": "metapg_gp.scoring.surrogate:slow_evaluate"}
 
 T = TypeVar("T")
 R = TypeVar("R")
 B = TypeVar("B", bound="_Base")
 OnResult = Callable[[int, Any], None]
 OnError = Callable[[Any, BaseException], Any]
-
-
-@dataclass(frozen=True, kw_only=True)
-class EvalTask:
-    """One evaluation request; plain data, safe to pickle and to retry.
-
-    Args:
-        graph_json: The graph (``LossGraph.to_json()``).
-        env: Env name (paper App. C).
-        seeds: Training seeds (S_train, S_valid or S_test, paper Sec. 4).
-        budget: Budget name understood by the evaluator ("quick", "paper").
-        evaluator: Import path ``"module:function"`` of an ``evaluate``-compatible function.
-        options: Keyword arguments for the evaluator (kappa, hurdle, device, ...).
-        fingerprint: The graph's fingerprint digest when the driver already computed it
-            (passed on as ``fingerprint=`` to evaluators that take it).
-    """
-
-    graph_json: str
-    env: str
-    seeds: tuple[int, ...]
-    budget: str
-    evaluator: str = DEFAULT_EVALUATOR
-    options: dict[str, Any] = field(default_factory=dict)
-    fingerprint: str | None = None
-
-
-@cache
-def load_evaluator(path: str) -> Callable[..., EvalResult]:
-    """The function named by ``"module:function"``.
-
-    Raises:
-        ConfigError: one line when the path is malformed or cannot be imported.
-    """
-    module, _, name = _MOVED.get(path, path).partition(":")
-    if not module or not name:
-        raise ConfigError(f"evaluator {path!r} must look like 'module:function'")
-    try:
-        fn = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"evaluator {path!r} cannot be loaded: {exc}") from None
-    if not callable(fn):
-        raise ConfigError(f"evaluator {path!r} is not callable")
-    return fn
-
-
-@cache
-def _takes_fingerprint(path: str) -> bool:
-    try:
-        return "fingerprint" in inspect.signature(load_evaluator(path)).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-def run_task(task: EvalTask) -> EvalResult:
-    """Run one evaluation; never raises (errors become an ``error`` record)."""
-    from metapg_gp.genome.graph import LossGraph
-
-    start, cpu = time.perf_counter(), time.process_time()
-    try:
-        graph = LossGraph.from_json(task.graph_json)
-        options = dict(task.options)
-        if task.fingerprint is not None and _takes_fingerprint(task.evaluator):
-            options["fingerprint"] = task.fingerprint
-        record = load_evaluator(task.evaluator)(graph, task.env, list(task.seeds), task.budget,
-                                                **options)
-        if not isinstance(record, EvalResult):
-            raise TypeError(f"evaluator {task.evaluator} returned {type(record).__name__}, "
-                            "expected EvalResult")
-    except Exception as exc:  # a pure function of the task: report, never crash the run
-        return EvalResult.failure(Status.ERROR, f"{type(exc).__name__}: {exc}", env=task.env,
-                                  seeds=list(task.seeds), budget=task.budget,
-                                  kappa=_kappa(task.options),
-                                  wall_time=time.perf_counter() - start,
-                                  extra={"traceback": traceback.format_exc(limit=8)})
-    if not record.wall_time:
-        record.wall_time = time.perf_counter() - start
-    record.extra.setdefault("cpu_s", time.process_time() - cpu)  # all threads of the worker
-    return record
-
-
-def _kappa(options: dict[str, Any]) -> float:
-    """The task's kappa for a failure record's floor (1.0 if it is not a usable number)."""
-    k = options.get("kappa", 1.0)
-    return float(k) if isinstance(k, (int, float)) and k == k and abs(k) != float("inf") else 1.0
 
 
 def limit_threads() -> None:
@@ -141,7 +47,7 @@ class Backend(Protocol):
         """``[fn(x) for x in items]`` in input order, computed wherever the backend runs.
 
         Args:
-            fn: A picklable function (``run_task``).
+            fn: A picklable function of one item (an evaluation task runner, any callable).
             items: Its inputs.
             on_result: ``on_result(index, result)`` as each result arrives.
             on_error: ``on_error(item, exc) -> result`` stands in for a task that raised or

@@ -1,68 +1,21 @@
 """The evaluation cache of a run (paper Sec. 3.3 "Hashing", App. B): which evaluations a batch
 of graphs needs, which the run store already answers, and committing each as it finishes.
 
-The cache key is (fingerprint, env, seeds, budget, evaluator signature); the signature holds
-every evaluator option that changes what is computed (kappa, hurdle, protocol, hyperparameters)
-and none that does not (device, threads).
+The cache key is (fingerprint, env, seeds, budget, evaluator signature): see
+:class:`~metapg_gp.search.tasks.EvalSpec`.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from metapg_gp.genome.fingerprint import Fingerprint, fingerprint
-from metapg_gp.scoring.records import EvalResult, Status
-from metapg_gp.search.store import RunStore, eval_key, graph_hash
-
-# Options that do not change what an evaluation computes, so not part of its cache key.
-NOT_IN_KEY = frozenset({"device", "threads"})
-
-
-@dataclass(frozen=True, kw_only=True)
-class EvalSpec:
-    """How graphs are evaluated in one phase: the part of the cache key besides the graph.
-
-    Args:
-        env: Env name.
-        seeds: The phase's seed set (S_train, S_valid or S_test; paper Sec. 4).
-        budget: Budget name.
-        evaluator: Import path of the fitness function.
-        phase: ``train``, ``validate`` or ``test``.
-        options: Evaluator keyword arguments (kappa, hurdle, device).
-    """
-
-    env: str
-    seeds: tuple[int, ...]
-    budget: str
-    evaluator: str
-    phase: str = "train"
-    options: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def signature(self) -> str:
-        """Evaluator identity in the key (options in :data:`NOT_IN_KEY` left out)."""
-        opts = {k: v for k, v in sorted(self.options.items()) if k not in NOT_IN_KEY}
-        return f"{self.evaluator}{json.dumps(opts, sort_keys=True)}"
-
-    def key(self, fingerprint: str) -> str:
-        return eval_key(fingerprint, self.env, self.seeds, self.budget, self.signature)
-
-    @property
-    def kappa(self) -> float:
-        """The stability penalty of the phase (the failure floor of its records)."""
-        return float(self.options.get("kappa", 1.0))
-
-    def task(self, graph_json: str, digest: str | None = None) -> Any:
-        """The backend task evaluating ``graph_json`` (with its already computed fingerprint
-        ``digest``, so the worker does not hash the graph again)."""
-        from metapg_gp.search.backends import EvalTask
-
-        return EvalTask(graph_json=graph_json, env=self.env, seeds=self.seeds,
-                        budget=self.budget, evaluator=self.evaluator, options=dict(self.options),
-                        fingerprint=digest)
+from metapg_gp.genome.graph import LossGraph
+from metapg_gp.scoring.records import EvalResult
+from metapg_gp.search.store import RunStore, graph_hash, key_fingerprint
+from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_task
 
 
 @dataclass(frozen=True)
@@ -70,9 +23,9 @@ class Pending:
     """An evaluation to run: its key, graph, spec, backend task and generation."""
 
     key: str
-    graph: Any
+    graph: LossGraph
     spec: EvalSpec
-    task: Any
+    task: EvalTask
     generation: int
 
 
@@ -107,12 +60,14 @@ class CachedEvaluation:
         spec: Env, seeds, budget, evaluator and phase.
         store: The run store.
         map: ``toolbox.map``-compatible callable with ``on_result``/``on_error``.
-        evaluate: The task function (``backends.run_task``).
+        evaluate: The task function ``map`` runs (default:
+            :func:`~metapg_gp.search.tasks.run_task`).
         cache_from: Run directories whose stores are read for hits.
     """
 
     def __init__(self, spec: EvalSpec, *, store: RunStore, map: Callable[..., Any],
-                 evaluate: Callable[[Any], EvalResult], cache_from: Sequence[str] = ()) -> None:
+                 evaluate: Callable[[EvalTask], EvalResult] = run_task,
+                 cache_from: Sequence[str] = ()) -> None:
         self.spec, self.store, self.map, self.evaluate = spec, store, map, evaluate
         self._cache_dirs = list(cache_from)
         self._caches: list[RunStore] | None = None
@@ -120,7 +75,7 @@ class CachedEvaluation:
         self._counted: set[str] = set()  # keys counted as evaluations in this generation
         self._fingerprints: dict[tuple[str, tuple[Any, ...]], Fingerprint] = {}
 
-    def fingerprint(self, graph: Any) -> Fingerprint:
+    def fingerprint(self, graph: LossGraph) -> Fingerprint:
         """The graph's fingerprint, computed once per distinct graph in this run's driver."""
         key = (graph.language, graph.nodes)
         fp = self._fingerprints.get(key)
@@ -163,7 +118,7 @@ class CachedEvaluation:
         if generation != self._generation:
             self._generation, self._counted = generation, set()
 
-    def prepare(self, graph: Any, *, generation: int,
+    def prepare(self, graph: LossGraph, *, generation: int,
                 spec: EvalSpec | None = None) -> Outcome | Pending:
         """The outcome of ``graph`` if known without training (invalid, or a record in a
         store), else the :class:`Pending` evaluation to run.
@@ -192,7 +147,7 @@ class CachedEvaluation:
 
     def commit(self, pending: Pending, record: EvalResult) -> Outcome:
         """Store the finished evaluation of ``pending`` now; its outcome (``evaluated``)."""
-        record.fingerprint = record.fingerprint or pending.key.split("|", 1)[0]
+        record.fingerprint = record.fingerprint or key_fingerprint(pending.key)
         self._put(pending.key, record, pending.graph.to_json(), pending.generation,
                   "evaluated", pending.spec)
         return Outcome(pending.key, record, "evaluated")
@@ -202,14 +157,7 @@ class CachedEvaluation:
         if outcome.source == "evaluated":
             self._counted.add(outcome.key)
 
-    @staticmethod
-    def crashed(task: Any, exc: BaseException) -> EvalResult:
-        """The stand-in record of a task whose worker died past the retries."""
-        return EvalResult.failure(Status.ERROR, f"worker died: {type(exc).__name__}: {exc}",
-                                  env=task.env, seeds=list(task.seeds), budget=task.budget,
-                                  kappa=float(task.options.get("kappa", 1.0)))
-
-    def __call__(self, graphs: Sequence[Any], *, generation: int = 0,
+    def __call__(self, graphs: Sequence[LossGraph], *, generation: int = 0,
                  on_item: Callable[[Outcome], None] | None = None,
                  count: bool = True, specs: Sequence[EvalSpec] | None = None) -> list[Outcome]:
         """Outcomes of ``graphs`` in order (one batch through ``map``).
@@ -256,7 +204,7 @@ class CachedEvaluation:
 
         if pending:
             self.map(self.evaluate, [p.task for _, p in pending], on_result=finished,
-                     on_error=self.crashed)
+                     on_error=crashed)
         for pos, src in dups:
             known(pos, Outcome(out[src].key, out[src].record, "cache"))  # type: ignore[union-attr]
         return out  # type: ignore[return-value]

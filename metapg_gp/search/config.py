@@ -12,15 +12,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, MAX_GRAPH_SIZE
+from metapg_gp.search.tasks import DEFAULT_EVALUATOR, EvalSpec
 
-if TYPE_CHECKING:
-    from metapg_gp.search.cache import EvalSpec
-
-DEFAULT_EVALUATOR = "metapg_gp.scoring.evaluate:evaluate"
 SURROGATE_EVALUATOR = "metapg_gp.scoring.surrogate:evaluate"
 DEFAULT_OBJECTIVES: tuple[tuple[str, float], ...] = (("f_perf_adj", 1.0), ("f_gen_adj", 1.0))
 VALIDATION_SEED_BASE, TEST_SEED_BASE = 1000, 2000
@@ -149,8 +146,6 @@ class EvolutionConfig:
             env: Env (default: the training env).
             seeds: Seeds (default: S_train).
         """
-        from metapg_gp.search.cache import EvalSpec
-
         return EvalSpec(env=env or self.env, budget=self.budget, evaluator=self.evaluator,
                         seeds=tuple(self.train_seeds if seeds is None else seeds), phase=phase,
                         options=self.eval_options())

@@ -23,7 +23,7 @@ from metapg_gp.genome.graph import LossGraph
 from metapg_gp.genome.mutation import mutate
 from metapg_gp.scoring.fitness import instability
 from metapg_gp.scoring.records import EvalResult, Status, finite_scores
-from metapg_gp.search.backends import Backend, SerialBackend, run_task
+from metapg_gp.search.backends import Backend, SerialBackend
 from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.nsga import (
@@ -40,6 +40,7 @@ from metapg_gp.search.store import (
     Member,
     RunStore,
     StoreError,
+    key_fingerprint,
     rng_state_from_json,
     rng_state_to_json,
 )
@@ -139,7 +140,12 @@ class _Counts:
 
 # ---------------------------------------------------------------------------- the loop
 class Evolution:
-    """One MetaPG meta-training run (Algorithm 1).
+    """One MetaPG meta-training run (Algorithm 1): the generational schedule.
+
+    A template method: :meth:`run` starts (:meth:`_initialize` or :meth:`_continue`), calls
+    :meth:`step` until :meth:`done`, then :meth:`_wind_down`; another schedule overrides those.
+    :mod:`metapg_gp.search.schedule` holds the table of schedules and resumes or opens a
+    stored run with its own.
 
     Args:
         config: The run's settings.
@@ -157,14 +163,12 @@ class Evolution:
         self.rng = random.Random(config.seed)
         self.toolbox = base.Toolbox()
         self.toolbox.register("map", self.backend.map)
-        self.toolbox.register("evaluate", run_task)
         self.toolbox.register("mutate", self._mutate)
         self.toolbox.register("vary", lambda parents: [self.toolbox.mutate(p) for p in parents])
         self.toolbox.register("select", rank_and_select)
         self.toolbox.register("parents", binary_tournament, rng=self.rng)
         self.evaluation = CachedEvaluation(config.eval_spec(), store=self.store,
-                                           map=self.toolbox.map, evaluate=self.toolbox.evaluate,
-                                           cache_from=config.cache_from)
+                                           map=self.toolbox.map, cache_from=config.cache_from)
         self.stats = make_statistics(config.objectives)
         self.logbook = tools.Logbook()
         self.logbook.header = [*LOG_COUNTS, *self.stats.fields]
@@ -186,46 +190,32 @@ class Evolution:
         return rank_and_select(self.population + self.offspring,
                                min(self.config.population, len(self.population + self.offspring)))
 
-    @classmethod
-    def resume(cls, store: RunStore, *, backend: Backend | None = None,
-               callbacks: Sequence[Callback] = (), **changes: Any) -> Evolution:
-        """Continue the run in ``store`` after its last finished generation.
-
-        Args:
-            store: The run's store.
-            backend: Where evaluations run.
-            callbacks: Extra hooks.
-            **changes: Config fields to change (``generations``, ``max_evaluations``).
-        """
-        config = EvolutionConfig.from_dict(store.config, where=f"{store.path} config")
-        if store.get_meta("merged_from"):
-            raise StoreError(f"{store.run_dir} is a merge of runs; it cannot be resumed")
-        kind = schedule_class(config) if cls is Evolution else cls
-        evo = kind(config.with_(**changes), store=store, backend=backend, callbacks=callbacks)
-        evo.restore()
-        return evo
-
-    @classmethod
-    def open(cls, store: RunStore) -> Evolution:
-        """The state of the run in ``store`` for reading (reports, phases); nothing runs."""
-        config = EvolutionConfig.from_dict(store.config, where=f"{store.path} config")
-        evo = (schedule_class(config) if cls is Evolution else cls)(config, store=store)
-        evo.restore(resumable=False)
-        return evo
-
     # --------------------------------------------------------------------- template
     def run(self) -> EvolutionResult:
         """Run (or continue) until the generation or evaluation budget is spent."""
         for cb in self.callbacks:
             cb.on_start(self)
-        if self.generation < 0:
-            self._initialize()
+        self._begin()
         while not self.done():
             self.step()
+        self._wind_down()
         for cb in self.callbacks:
             cb.on_end(self)
         return EvolutionResult(self.population, self.offspring, list(self.front), self.logbook,
                                self.generation, self.evaluations)
+
+    def _begin(self) -> None:
+        """Generation 0 of a fresh run, or pick up a restored one."""
+        if self.generation < 0:
+            self._initialize()
+        else:
+            self._continue()
+
+    def _continue(self) -> None:
+        """A restored run carries on where its checkpoint ended (nothing to do here)."""
+
+    def _wind_down(self) -> None:
+        """After the last step (nothing left in flight here)."""
 
     def done(self) -> bool:
         c = self.config
@@ -239,27 +229,33 @@ class Evolution:
     def step(self) -> None:
         """One generation t >= 1: RankAndSelect, Offspring, Eval (Alg. 1 lines 5-8)."""
         self.generation += 1
-        self._known_digests = {_digest(ind.key) for ind in self.population + self.offspring}
+        self._known_digests = {key_fingerprint(ind.key) for ind in
+                               self.population + self.offspring}
         self.population, self.offspring = next_generation(
             self.toolbox, self.population, self.offspring, self.config.population)
         self.evaluate(self.offspring)
         self._end_generation()
 
     def _initialize(self) -> None:
+        """Generation 0: P_0 and its first offspring Q_0 (Alg. 1 lines 1-4)."""
+        self.generation = 0
+        self._warm_population()
+        self.offspring = first_offspring(self.toolbox, self.population)
+        self.evaluate(self.offspring)
+        self._end_generation()
+
+    def _warm_population(self) -> None:
+        """P_0, evaluated: warm-start copies padded with random inactive nodes (App. B)."""
         from metapg_gp.genome.graph import pad
         from metapg_gp.zoo import get_loss
 
         warm = get_loss(self.config.warm_start)
-        self.generation = 0
         # the warm start on S_train first: the reference of the instability scores; padding is
         # inactive, so P_0 shares its fingerprint and gets it as a cache hit
         self.reference = self.evaluation([warm], generation=0, count=False)[0].record
         self.population = [self._individual(pad(warm, self.rng, self.config.max_size))
                            for _ in range(self.config.population)]
         self.evaluate(self.population)
-        self.offspring = first_offspring(self.toolbox, self.population)
-        self.evaluate(self.offspring)
-        self._end_generation()
 
     # --------------------------------------------------------------------- pieces
     def _individual(self, graph: LossGraph) -> Any:
@@ -332,24 +328,29 @@ class Evolution:
         for cb in self.callbacks:
             cb.on_generation(self, record)
 
+    def _scored(self) -> list[Any]:
+        """The individuals with a fitness that the logbook's statistics describe."""
+        return self.population + self.offspring
+
     def _stats(self) -> dict[str, Any]:
-        alive = [ind for ind in self.population + self.offspring if self.usable(ind)]
+        alive = [ind for ind in self._scored() if self.usable(ind)]
         if alive:
             return self.stats.compile(alive)
         return dict.fromkeys(self.stats.fields)
 
     def restore(self, *, resumable: bool = True) -> None:
-        """Load the last finished generation from the store (no-op for a fresh store)."""
+        """Load the last finished generation from the store (no-op for a fresh store): the
+        population, the front, the RNG state and the logbook, then :meth:`_restored`.
+
+        Args:
+            resumable: Require the RNG state a resumed run needs (False: for reading).
+        """
         g = self.store.last_generation()
         if g is None:
             return
         self.generation = g
         self.reference = self._reference()
         self.population = [self.individual(m) for m in self.store.members(g, "population")]
-        self.offspring = [self.individual(m) for m in self.store.members(g, "offspring")]
-        self._restore_front_rng_logbook(g, resumable)
-
-    def _restore_front_rng_logbook(self, g: int, resumable: bool) -> None:
         front = [self.individual(m) for m in self.store.members(g, "front")]
         self.front.items = front  # stored in the front's own order; keys mirror the items
         self.front.keys = [ind.fitness for ind in reversed(front)]
@@ -361,6 +362,11 @@ class Evolution:
         for row in self.store.logbook():
             self.logbook.record(**row)
         self.evaluations = sum(_count(row, "evals") for row in self.store.logbook())
+        self._restored(g)
+
+    def _restored(self, g: int) -> None:
+        """The rest of checkpoint ``g``: here the offspring Q_g, evaluated."""
+        self.offspring = [self.individual(m) for m in self.store.members(g, "offspring")]
 
     def _reference(self) -> EvalResult | None:
         from metapg_gp.genome.fingerprint import fingerprint
@@ -387,18 +393,3 @@ def _count(row: dict[str, Any], name: str) -> int:
     if not isinstance(v, (int, float)) or isinstance(v, bool):
         raise StoreError(f"malformed logbook row: {name!r} is {v!r}")
     return int(v)
-
-
-def _digest(key: str) -> str:
-    """The fingerprint part of an evaluation key."""
-    return key.split("|", 1)[0]
-
-
-def schedule_class(config: EvolutionConfig) -> type[Evolution]:
-    """The loop of a config's schedule: :class:`Evolution` (generational, the paper's
-    Algorithm 1) or :class:`~metapg_gp.search.schedule.AsyncEvolution`."""
-    if config.schedule == "async":
-        from metapg_gp.search.schedule import AsyncEvolution
-
-        return AsyncEvolution
-    return Evolution

@@ -15,12 +15,13 @@ from typing import Any
 from deap import tools
 
 from metapg_gp.errors import ConfigError
-from metapg_gp.search.backends import Backend, SerialBackend, run_task
-from metapg_gp.search.cache import CachedEvaluation, EvalSpec
+from metapg_gp.search.backends import Backend, SerialBackend
+from metapg_gp.search.cache import CachedEvaluation
 from metapg_gp.search.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, EvolutionConfig
-from metapg_gp.search.evolve import Evolution
 from metapg_gp.search.nsga import rank_and_select
+from metapg_gp.search.schedule import open_run
 from metapg_gp.search.store import Member, RunStore
+from metapg_gp.search.tasks import EvalSpec
 
 
 def _seeds(configured: Sequence[int], n: int | None, base: int) -> tuple[int, ...]:
@@ -34,7 +35,7 @@ def _seeds(configured: Sequence[int], n: int | None, base: int) -> tuple[int, ..
 def _evaluate(store: RunStore, spec: EvalSpec, graphs: Sequence[Any],
               backend: Backend | None) -> list[Any]:
     runner: Backend = backend if backend is not None else SerialBackend()
-    engine = CachedEvaluation(spec, store=store, map=runner.map, evaluate=run_task)
+    engine = CachedEvaluation(spec, store=store, map=runner.map)
     return engine(graphs, generation=0)
 
 
@@ -59,7 +60,7 @@ def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None =
         The ``validation`` entry stored in the run (seeds, members, selection).
     """
     with RunStore.open(run_dir) as store:
-        evo = Evolution.open(store)
+        evo = open_run(store)
         if evo.generation < 0:
             raise ConfigError(f"{run_dir} has no finished generation to validate yet")
         config = evo.config
@@ -135,7 +136,7 @@ def merge(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
         raise ConfigError("merge needs at least one run directory")
     stores = [RunStore.open(d) for d in run_dirs]
     try:
-        evos = [Evolution.open(s) for s in stores]
+        evos = [open_run(s) for s in stores]
         first = evos[0].config.to_dict()
         for d, evo in zip(run_dirs[1:], evos[1:]):
             cfg = evo.config.to_dict()

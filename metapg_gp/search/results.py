@@ -20,9 +20,10 @@ from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult, finite_scores
 from metapg_gp.search.config import EvolutionConfig
-from metapg_gp.search.evolve import Evolution, with_instability
+from metapg_gp.search.evolve import with_instability
 from metapg_gp.search.nsga import objective_values
-from metapg_gp.search.store import Member, RunStore, StoreError
+from metapg_gp.search.schedule import open_run
+from metapg_gp.search.store import Member, RunStore, StoreError, key_fingerprint
 
 ROLES = ("best-performer", "best-generalizer")
 
@@ -49,7 +50,7 @@ class MemberView:
 
     @property
     def fingerprint(self) -> str:
-        return self.key.split("|", 1)[0]
+        return key_fingerprint(self.key)
 
 
 class RunView:
@@ -64,7 +65,7 @@ class RunView:
         from metapg_gp.zoo import get_loss
 
         self.store = store
-        self.evo = Evolution.open(store)
+        self.evo = open_run(store)
         self.config: EvolutionConfig = self.evo.config
         self.validation: dict[str, Any] | None = _checked_validation(store)
         self.tests: list[dict[str, Any]] = _checked_tests(store)
@@ -89,7 +90,7 @@ class RunView:
         validated = []
         for key in self.validation["members"]:
             stored = self.store.get_evaluation(key)
-            rec = None if stored is None else self.phase_record(key.split("|", 1)[0], "validate")
+            rec = None if stored is None else self.phase_record(key_fingerprint(key), "validate")
             if stored is None or rec is None:
                 continue
             ind = self.evo.individual(Member(graph_json=stored.graph_json, key=key))

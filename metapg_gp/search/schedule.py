@@ -1,4 +1,5 @@
-"""Asynchronous steady-state NSGA-II (``metapg evolve --schedule async``; DESIGN.md
+"""The schedules of a run: the table that picks a config's loop (:data:`LOOPS`), and the
+asynchronous steady-state NSGA-II (``metapg evolve --schedule async``; DESIGN.md
 "Milestone 2: Async NSGA-II").
 
 The paper's Algorithm 1 is generational: every generation waits for its slowest evaluation,
@@ -19,13 +20,18 @@ backend (results in submission order) the resumed run equals an uninterrupted on
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 from metapg_gp.genome.graph import LossGraph
-from metapg_gp.search.cache import CachedEvaluation, Outcome, Pending
-from metapg_gp.search.evolve import Evolution, EvolutionResult, _digest
+from metapg_gp.search.backends import Backend
+from metapg_gp.search.cache import Outcome, Pending
+from metapg_gp.search.config import EvolutionConfig
+from metapg_gp.search.evolve import Callback, Evolution
 from metapg_gp.search.nsga import assign_rank_crowding, binary_tournament, rank_and_select
-from metapg_gp.search.store import Member
+from metapg_gp.search.store import Member, RunStore, StoreError, key_fingerprint
+from metapg_gp.search.tasks import crashed
 
 
 class AsyncEvolution(Evolution):
@@ -41,29 +47,21 @@ class AsyncEvolution(Evolution):
         self._to_resubmit: list[Member] = []
 
     # --------------------------------------------------------------------- template
-    def run(self) -> EvolutionResult:
-        """Run (or continue) until the generation or evaluation budget is spent, then let
-        the offspring in flight finish (their results join the population)."""
-        for cb in self.callbacks:
-            cb.on_start(self)
-        from metapg_gp.search.backends import run_task
+    def _begin(self) -> None:
+        self._pool = self.backend.pool(self.evaluation.evaluate, on_error=crashed)
+        super()._begin()
 
-        self._pool = self.backend.pool(run_task, on_error=CachedEvaluation.crashed)
-        if self.generation < 0:
-            self._initialize()
-        else:
-            self._resubmit()
-        while not self.done():
-            self._fill()
-            if not self._order:  # nothing in flight: the budget was met by cache answers
-                break
+    def step(self) -> None:
+        """Fill the free workers, then take the next finished offspring (nothing is in
+        flight only when the budget was met by cache answers)."""
+        self._fill()
+        if self._order:
             self._finish_next()
+
+    def _wind_down(self) -> None:
+        """Let the offspring in flight finish (their results join the population)."""
         while self._order:
             self._finish_next()
-        for cb in self.callbacks:
-            cb.on_end(self)
-        return EvolutionResult(self.population, self.offspring, list(self.front), self.logbook,
-                               self.generation, self.evaluations)
 
     @property
     def workers(self) -> int:
@@ -81,22 +79,16 @@ class AsyncEvolution(Evolution):
                     >= c.max_evaluations))
 
     def _initialize(self) -> None:
-        from metapg_gp.genome.graph import pad
-        from metapg_gp.zoo import get_loss
-
-        warm = get_loss(self.config.warm_start)
-        self.reference = self.evaluation([warm], generation=0, count=False)[0].record
-        self.population = [self._individual(pad(warm, self.rng, self.config.max_size))
-                           for _ in range(self.config.population)]
-        self.evaluate(self.population)
+        """The padded warm-start population, ranked (the first generation's part of it)."""
+        self._warm_population()
         assign_rank_crowding(self.population)
 
     # --------------------------------------------------------------------- offspring
     def _fill(self) -> None:
         """Give every free worker an offspring; cache answers and rejections join at once."""
         while len(self._order) < self.workers and not self.done():
-            self._known_digests = {_digest(ind.key) for ind in self.population} | {
-                _digest(p.key) for _, p in self._inflight.values()}
+            self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
+                key_fingerprint(p.key) for _, p in self._inflight.values()}
             parent = binary_tournament(self.population, 1, self.rng)[0]
             child = self.toolbox.mutate(parent)
             prepared = self.evaluation.prepare(child, generation=self.filling)
@@ -136,9 +128,8 @@ class AsyncEvolution(Evolution):
             self.offspring += [c for _, c, _ in self._ready]
             self._end_generation()
 
-    def _stats(self) -> dict[str, Any]:
-        alive = [ind for ind in self.population if self.usable(ind)]
-        return self.stats.compile(alive) if alive else dict.fromkeys(self.stats.fields)
+    def _scored(self) -> list[Any]:
+        return list(self.population)  # offspring in flight have no fitness yet
 
     @property
     def final_population(self) -> list[Any]:
@@ -146,21 +137,14 @@ class AsyncEvolution(Evolution):
         return list(self.population)
 
     # --------------------------------------------------------------------- resume
-    def restore(self, *, resumable: bool = True) -> None:
-        """The last checkpoint: population, front, RNG, and the offspring that were in
-        flight (role ``offspring``), resubmitted in their order by :meth:`run`."""
-        g = self.store.last_generation()
-        if g is None:
-            return
-        self.generation = g
-        self.reference = self._reference()
-        self.population = [self.individual(m) for m in self.store.members(g, "population")]
-        self._restore_front_rng_logbook(g, resumable)
+    def _restored(self, g: int) -> None:
+        """The offspring that were in flight at checkpoint ``g`` (role ``offspring``), to be
+        resubmitted in their order by :meth:`_continue`."""
         assign_rank_crowding(self.population)
         self.completed = (g + 1) * self.config.population
         self._to_resubmit = self.store.members(g, "offspring")
 
-    def _resubmit(self) -> None:
+    def _continue(self) -> None:
         """The checkpoint's offspring in flight, in order: those the store now answers are
         ready at once (returned before any later result); the others run again."""
         for member in self._to_resubmit:
@@ -175,3 +159,50 @@ class AsyncEvolution(Evolution):
                 self._ready.append((ticket, child, prepared))
             self._order.append(ticket)
         self._to_resubmit = []
+
+
+# ---------------------------------------------------------------------------- the table
+LOOPS: Mapping[str, type[Evolution]] = MappingProxyType(
+    {"generational": Evolution, "async": AsyncEvolution})
+"""The loop of each ``EvolutionConfig.schedule`` (the one place that chooses it)."""
+
+
+def loop_class(config: EvolutionConfig) -> type[Evolution]:
+    """The loop that runs ``config``: :class:`Evolution` (generational, the paper's
+    Algorithm 1) or :class:`AsyncEvolution`."""
+    return LOOPS[config.schedule]
+
+
+def stored_config(store: RunStore) -> EvolutionConfig:
+    """The config of the run in ``store`` (a ConfigError naming the store when it is bad)."""
+    return EvolutionConfig.from_dict(store.config, where=f"{store.path} config")
+
+
+def resume_run(store: RunStore, *, backend: Backend | None = None,
+               callbacks: Sequence[Callback] = (), **changes: Any) -> Evolution:
+    """Continue the run in ``store`` after its last finished generation, with its schedule.
+
+    Args:
+        store: The run's store.
+        backend: Where evaluations run (default: serial).
+        callbacks: Extra hooks.
+        **changes: Config fields to change (``generations``, ``max_evaluations``).
+
+    Raises:
+        StoreError: for a merge of runs, or a checkpoint without its RNG state.
+    """
+    config = stored_config(store)
+    if store.get_meta("merged_from"):
+        raise StoreError(f"{store.run_dir} is a merge of runs; it cannot be resumed")
+    evo = loop_class(config)(config.with_(**changes), store=store, backend=backend,
+                             callbacks=callbacks)
+    evo.restore()
+    return evo
+
+
+def open_run(store: RunStore) -> Evolution:
+    """The state of the run in ``store`` for reading (reports, phases); nothing runs."""
+    config = stored_config(store)
+    evo = loop_class(config)(config, store=store)
+    evo.restore(resumable=False)
+    return evo

@@ -72,6 +72,11 @@ def eval_key(fingerprint: str, env: str, seeds: Sequence[int], budget: str,
     return f"{fingerprint}|{env}|{','.join(map(str, seeds))}|{budget}|{evaluator}"
 
 
+def key_fingerprint(key: str) -> str:
+    """The fingerprint part of an :func:`eval_key` (the whole key of an ``invalid:`` one)."""
+    return key.split("|", 1)[0]
+
+
 def rng_state_to_json(state: tuple[Any, ...]) -> str:
     """``random.Random.getstate()`` as JSON."""
     version, internal, gauss = state
@@ -441,3 +446,15 @@ class _Transaction:
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
         self.store._q("ROLLBACK" if exc_type else "COMMIT")
+
+
+def connect_sqlite(path: str | Path, *, readonly: bool = False) -> sqlite3.Connection:
+    """A connection to another SQLite database of a run directory (Optuna's), opened as the
+    store opens its own: read-only (as immutable where the directory cannot be written), or
+    writable in WAL mode with ``synchronous=NORMAL`` (a commit survives a killed process
+    without an fsync). It is in autocommit mode (``isolation_level`` None), as the store's."""
+    db = _connect(str(path), readonly)
+    if not readonly:
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=NORMAL")
+    return db
