@@ -23,3 +23,11 @@ def test_registered_budgets_pass_the_check() -> None:
     for budget in BUDGETS.values():
         Budget(name=budget.name + "-copy", hyperparams=dict(budget.hyperparams),
                hurdle=budget.hurdle)
+
+
+
+def test_budget_values_are_checked() -> None:
+    with pytest.raises(ConfigError, match="eval_episodes"):
+        Budget(name="b", eval_episodes=0)
+    with pytest.raises(ConfigError, match="training episodes"):
+        Budget(name="b", train_episodes={"pendulum": 0})

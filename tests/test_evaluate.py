@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import subprocess
@@ -114,3 +115,24 @@ def test_cli_train_beats_a_random_policy() -> None:
     mean = re.search(r"^\s+mean\s+([\d.]+)\s+([\d.]+)", proc.stdout, re.M)
     assert mean, proc.stdout
     assert float(mean.group(1)) > random_perf + 0.25, (proc.stdout, random_perf)
+
+
+@pytest.mark.parametrize(("kwargs", "expected"), [
+    ({"seeds": ["a"]}, "seeds must be"),
+    ({"seeds": []}, "seeds must be"),
+    ({"seeds": [-1]}, "seeds must be"),
+    ({"kappa": math.nan}, "kappa"),
+    ({"kappa": math.inf}, "kappa"),
+    ({"kappa": -1.0}, "kappa"),
+    ({"budget": "nope"}, "unknown budget"),
+    ({"protocol": "nope"}, "unknown protocol"),
+    ({"engine": "warp"}, "unknown engine"),
+    ({"algorithm": "dqn"}, "unknown algorithm"),
+    ({"graph": 42}, "a loss must be"),
+])
+def test_evaluate_never_raises_on_bad_arguments(kwargs: dict, expected: str) -> None:
+    args = {"graph": "sac", "env": "pendulum", "seeds": [0], "budget": TINY, **kwargs}
+    r = evaluate(args.pop("graph"), args.pop("env"), args.pop("seeds"), args.pop("budget"),
+                 **args)
+    assert r.status is Status.ERROR and expected in r.error, r.error
+    assert r.objective("f_perf_adj") == failure_score(r.kappa) and not r.scores

@@ -230,3 +230,24 @@ def test_lockstep_three_seeds_learn_pendulum() -> None:
     assert res.status == (Status.OK,) * 3
     returns = _evaluate(res.policy, 3)
     assert np.all(returns > -400), returns
+
+
+def test_trainers_default_to_one_thread() -> None:
+    from metapg_gp.envs import get_env_spec
+
+    seen: list[int] = []
+
+    class Probe(gym.Wrapper):
+        def step(self, action):  # type: ignore[no-untyped-def]
+            seen.append(torch.get_num_threads())
+            return self.env.step(action)
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        t = LockstepTrainer("sac", lambda s: Probe(get_env_spec("pendulum").make(seed=s)), [0],
+                            SACHyperparams(hidden=(8,), learning_starts=5, batch_size=4))
+        t.train(10)
+        assert set(seen) == {1} and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -3,6 +3,9 @@ save/load of the graph, the non-finite stop, and (slow) learning on Pendulum-v1.
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,6 +13,8 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
+from metapg_gp.errors import MetaPGError
+from metapg_gp.genome.graph import GraphError
 from metapg_gp.status import Status
 from metapg_gp.train.sb3 import EvolvedSAC
 from metapg_gp.zoo import GraphBuilder, get_loss
@@ -174,3 +179,27 @@ def test_evolved_sac_learns_pendulum() -> None:
     assert model.status == Status.OK
     mean_return = evaluate(model)
     assert mean_return > -400, mean_return
+
+
+def test_evolved_sac_refuses_losses_it_cannot_train() -> None:
+    from metapg_gp.train.sb3 import EvolvedSAC
+
+    b = GraphBuilder()
+    no_signal = b.build(b.op("mul2", b.r, b.gamma), b.op("mul2", b.r, b.gamma))
+    with pytest.raises(GraphError, match="no learning signal"):
+        EvolvedSAC("MlpPolicy", "Pendulum-v1", loss=no_signal)
+    with pytest.raises(GraphError, match="a loss must be"):
+        EvolvedSAC("MlpPolicy", "Pendulum-v1", loss=3.5)  # type: ignore[arg-type]
+    with pytest.raises(MetaPGError, match="unknown loss"):
+        EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="nope")
+
+
+def test_no_sb3_folders_left_in_the_temp_directory() -> None:
+    from metapg_gp.train.sb3 import EvolvedSAC
+
+    before = {p.name for p in Path(tempfile.gettempdir()).glob("SB3-*")}
+    model = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", learning_starts=10,
+                       batch_size=8, policy_kwargs={"net_arch": [8]}, seed=0)
+    model.learn(20)
+    after = {p.name for p in Path(tempfile.gettempdir()).glob("SB3-*")}
+    assert after == before
