@@ -23,7 +23,7 @@ from metapg_gp.envs.grid import episode_seed, evaluate_policy_grid
 # Envs left out of test_default_config_equals_library_env, with the reason.
 NOT_COMPARED_STEPWISE = {
     "humanoid": "random actions topple Humanoid-v5 (a termination) within the test's 40 steps; "
-                "tests/test_brax.py compares it with Humanoid-v5 up to its termination",
+                "tests/test_locomotion.py compares it with Humanoid-v5 up to its termination",
 }
 SPEC_TASKS = [pytest.param(name, task, marks=pytest.mark.skip(reason=NOT_COMPARED_STEPWISE[name]))
               if name in NOT_COMPARED_STEPWISE else (name, task)
@@ -117,7 +117,7 @@ def _locomotion_strength(env: gym.Env) -> float:
     """log(weight) + log(contact friction) + log(joint torque) measured in the simulation:
     the free joint's gravity load at rest, the friction of the contacts of a pose touching the
     floor, and the joint torques of a unit control. Each term grows with its own coefficient
-    (mass, friction, torque) only; tests/test_brax.py checks each by its factor."""
+    (mass, friction, torque) only; tests/test_locomotion.py checks each by its factor."""
     import mujoco
 
     env.reset(seed=0)
