@@ -19,12 +19,14 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph, Node
+from metapg_gp.genome.hashcons import HashCons
 from metapg_gp.genome.trees import canonical
 from metapg_gp.language.registry import get_language
 
 
 class GraphBuilder:
-    """Builds a graph node by node, hash-consing identical nodes.
+    """Builds a graph node by node, hash-consing identical nodes
+    (:class:`~metapg_gp.genome.hashcons.HashCons`).
 
     Inputs are attributes (``b.s``, ``b.policy``, ...); ``b.op(name, *args)`` adds an op.
     """
@@ -32,8 +34,12 @@ class GraphBuilder:
     def __init__(self, language: str = "actor_critic") -> None:
         self.language = language
         self.pset = get_language(language)
-        self.nodes: list[Node] = [Node(n) for n in self.pset.input_names]
-        self._index: dict[Node, int] = {nd: i for i, nd in enumerate(self.nodes)}
+        self._table = HashCons(self.pset.input_names)
+
+    @property
+    def nodes(self) -> list[Node]:
+        """The distinct nodes so far (inputs first); a node's index is its id."""
+        return self._table.nodes
 
     def __getattr__(self, name: str) -> int:
         if name.startswith("_") or name not in self.pset.inputs:
@@ -41,11 +47,8 @@ class GraphBuilder:
         return self.pset.input_names.index(name)
 
     def op(self, name: str, *args: int) -> int:
-        node = Node(name, tuple(args))
-        if node not in self._index:
-            self._index[node] = len(self.nodes)
-            self.nodes.append(node)
-        return self._index[node]
+        """The index of the node ``name(*args)``, added unless an equal node exists."""
+        return self._table.intern(name, args)
 
     def build(self, *outputs: int, name: str | None = None,
               max_size: int = DEFAULT_MAX_SIZE) -> LossGraph:

@@ -1,19 +1,21 @@
 """Conversion between a loss DAG and ``deap.gp.PrimitiveTree`` (DESIGN.md "The genome").
 
 Each output's active sub-DAG becomes one tree (shared nodes duplicated) for DEAP interop and
-printing; trees convert back to a DAG by hash-consing identical subtrees. The round trip is
-therefore the identity on *canonical* graphs: active nodes only, no two structurally equal
-nodes, in post-order of the policy tree then the critic tree (:func:`canonical`). Note that
-hash-consing merges two structurally identical ``sample`` nodes, which share noise afterwards.
+printing; trees convert back to a DAG by hash-consing identical subtrees
+(:mod:`metapg_gp.genome.hashcons`). The round trip is therefore the identity on *canonical*
+graphs: active nodes only, no two structurally equal nodes, in post-order of the policy tree
+then the critic tree (:func:`canonical`). Note that hash-consing merges two structurally
+identical ``sample`` nodes, which share noise afterwards.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Container, Mapping
 
 from deap import gp
 
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph, Node
+from metapg_gp.genome.hashcons import HashCons
 from metapg_gp.language.registry import get_language
 
 MAX_TREE_SIZE = 100_000
@@ -51,25 +53,39 @@ def to_trees(graph: LossGraph) -> dict[str, gp.PrimitiveTree]:
     return trees
 
 
-def _add_tree(tree: gp.PrimitiveTree, out: str, nodes: list[Node], index: dict[Node, int],
-              language: str) -> int:
-    """Append the nodes of one prefix-order tree (hash-consed); returns the root index."""
-    pset = get_language(language)
-    items = iter(tree)
+def intern_tree(table: HashCons, tree: gp.PrimitiveTree,
+                known: Container[str] | None = None) -> int:
+    """Intern a prefix-order tree in ``table`` (arguments before their users, left to right);
+    returns the root's id. A terminal's label is its value (an input name), a primitive's its
+    name, so a tree and a DAG that spell one expression get one id.
 
-    def build() -> int:
-        item = next(items)
-        args = tuple(build() for _ in range(item.arity))
+    Args:
+        table: The hash-consing table.
+        tree: A ``PrimitiveTree`` (typed or not).
+        known: The labels allowed (None: any).
+
+    Raises:
+        GraphError: a label is not in ``known``.
+    """
+    pending: list[tuple[str, int, list[int]]] = []  # open primitives: label, arity, args
+    for item in tree:
         label = item.name if isinstance(item, gp.Primitive) else str(item.value)
-        if label not in pset.ops and label not in pset.inputs:
-            raise GraphError(f"unknown primitive {label!r} in tree for {out}")
-        node = Node(label, args)
-        if node not in index:
-            index[node] = len(nodes)
-            nodes.append(node)
-        return index[node]
-
-    return build()
+        if known is not None and label not in known:
+            raise GraphError(f"unknown primitive {label!r}")
+        if item.arity:
+            pending.append((label, item.arity, []))
+            continue
+        done = table.intern(label)
+        while pending:
+            pending[-1][2].append(done)
+            op, arity, args = pending[-1]
+            if len(args) < arity:
+                break
+            pending.pop()
+            done = table.intern(op, args)
+        else:
+            return done
+    raise GraphError(f"incomplete prefix tree {tree}")
 
 
 def from_trees(trees: Mapping[str, gp.PrimitiveTree], *, language: str = "actor_critic",
@@ -80,15 +96,18 @@ def from_trees(trees: Mapping[str, gp.PrimitiveTree], *, language: str = "actor_
         GraphError: a tree for an output is missing or names an unknown primitive.
     """
     pset = get_language(language)
-    nodes = [Node(n) for n in pset.input_names]
-    index: dict[Node, int] = {nd: i for i, nd in enumerate(nodes)}
+    table = HashCons(pset.input_names)
+    known = {*pset.ops, *pset.inputs}
     roots = []
     for out in pset.output_names:
         if out not in trees:
             raise GraphError(f"missing tree for output {out!r}")
-        roots.append(_add_tree(trees[out], out, nodes, index, language))
+        try:
+            roots.append(intern_tree(table, trees[out], known))
+        except GraphError as e:
+            raise GraphError(f"{e} in tree for {out}") from None
     outs = [Node(o, (r,)) for o, r in zip(pset.output_names, roots)]
-    return LossGraph([*nodes, *outs], max_size=max_size, language=language, name=name)
+    return LossGraph([*table.nodes, *outs], max_size=max_size, language=language, name=name)
 
 
 def canonical(graph: LossGraph) -> LossGraph:
