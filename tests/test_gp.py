@@ -7,7 +7,6 @@ import ast
 import csv
 import itertools
 import re
-from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -21,6 +20,7 @@ from typer.testing import CliRunner
 
 from metapg_gp.cli import app
 from metapg_gp.genome.graph import LossGraph, Node
+from metapg_gp.genome.trees import intern_tree
 from metapg_gp.language.kinds import SCALAR, ShapeError, Tensor, concrete
 from metapg_gp.language.primitive_set import PrimitiveError, TypedPrimitiveSet
 from metapg_gp.language.registry import get_language
@@ -38,18 +38,12 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def bench() -> Iterator[dict[str, ModuleType]]:
-    """The benchmark's modules (``benchmarks/`` holds the ``gp`` package)."""
-    register_symbolic()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.syspath_prepend(str(ROOT / "benchmarks"))
-        import gp.dag_search as dag_search  # type: ignore[import-not-found]
-        import gp.evaluations as evaluations  # type: ignore[import-not-found]
-        import gp.problems as problems  # type: ignore[import-not-found]
-        import gp.tree_search as tree_search  # type: ignore[import-not-found]
+def bench() -> dict[str, ModuleType]:
+    """The benchmark's modules (the ``benchmarks.gp`` package)."""
+    from benchmarks.gp import dag_search, evaluations, problems, tree_search
 
-        yield {"dag": dag_search, "evals": evaluations, "problems": problems,
-               "tree": tree_search}
+    register_symbolic()
+    return {"dag": dag_search, "evals": evaluations, "problems": problems, "tree": tree_search}
 
 
 # ----------------------------------------------------------------------------- the language
@@ -161,8 +155,8 @@ def test_a_dag_and_a_tree_of_one_expression_share_a_cache_key(
     tree = gp.PrimitiveTree.from_string("add(mul(x, x), x)", bench["tree"].tree_primitive_set())
     other = gp.PrimitiveTree.from_string("add(x, mul(x, x))", bench["tree"].tree_primitive_set())
     key = bench["dag"].expression_key(graph, evals)
-    assert key == bench["tree"].expression_key(tree, evals)
-    assert key != bench["tree"].expression_key(other, evals)
+    assert key == intern_tree(evals.table, tree)
+    assert key != intern_tree(evals.table, other)
 
 
 def test_the_dag_search_finds_nguyen_1_within_a_small_budget(

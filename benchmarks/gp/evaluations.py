@@ -1,7 +1,8 @@
 """One run's evaluation accounting, the same for both methods.
 
 An *evaluation* is the first time an expression is scored in a run. Both methods key a
-candidate on the expression it denotes, hash-consed: every distinct subexpression
+candidate on the expression it denotes, hash-consed in the run's table
+(:class:`~metapg_gp.genome.hashcons.HashCons`): every distinct subexpression
 ``(op, argument ids)`` gets one integer id, so a DAG (only its active nodes count) and a tree
 that spell the same expression get the same key. A candidate whose key was scored before is
 answered from the cache and not counted (MetaPG's cache, paper Sec. 3.3 "Hashing", applied to
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from metapg_gp.genome.hashcons import HashCons
 from primitives.symbolic import Errors, RegressionContext, regression_errors
 
 from .problems import Problem
@@ -42,6 +44,7 @@ class Evaluations:
         best: The smallest-RMSE errors so far; ``best_expr`` is that expression.
         success_at: The evaluation count at the first success (None: no success yet).
         curve: ``(evaluations, best RMSE)`` at every improvement.
+        table: The run's expression ids (the cache's keys).
     """
 
     problem: Problem
@@ -54,28 +57,15 @@ class Evaluations:
     best_expr: str = ""
     success_at: int | None = None
     curve: list[tuple[int, float]] = field(default_factory=list)
-    _ids: dict[tuple[object, ...], int] = field(default_factory=dict, repr=False)
+    table: HashCons = field(default_factory=HashCons, repr=False)
     _cache: dict[int, Errors] = field(default_factory=dict, repr=False)
-
-    def intern(self, op: str, args: tuple[int, ...] = ()) -> int:
-        """The id of the expression ``op(*args)`` (``args`` are ids of subexpressions).
-
-        Args:
-            op: Operation or input name.
-            args: Ids of the arguments.
-        """
-        key = (op, *args)
-        found = self._ids.get(key)
-        if found is None:
-            found = self._ids[key] = len(self._ids)
-        return found
 
     def score(self, key: int, predict: Callable[[RegressionContext], torch.Tensor],
               describe: Callable[[], str]) -> Errors:
         """The errors of the expression ``key``: cached, or evaluated and counted.
 
         Args:
-            key: From :meth:`intern`.
+            key: The expression's id in :attr:`table`.
             predict: Evaluates the candidate on a context (called on a cache miss only).
             describe: The candidate as text (called when it is the best so far).
         """

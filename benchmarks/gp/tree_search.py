@@ -19,6 +19,7 @@ from typing import Any
 
 from deap import algorithms, base, gp, tools
 
+from metapg_gp.genome.trees import intern_tree
 from metapg_gp.language.registry import get_language
 from metapg_gp.search.nsga import deap_classes
 from primitives.symbolic import LANGUAGE
@@ -59,23 +60,6 @@ def tree_primitive_set() -> gp.PrimitiveSet:
     return pset
 
 
-def expression_key(tree: gp.PrimitiveTree, evals: Evaluations) -> int:
-    """The hash-consed key of a tree (the same ids a DAG of that expression gets).
-
-    Args:
-        tree: A prefix-order tree.
-        evals: The run's accounting (owns the ids).
-    """
-    stack: list[int] = []
-    for node in reversed(tree):
-        if isinstance(node, gp.Terminal):
-            stack.append(evals.intern(str(node.value)))
-        else:
-            args = tuple(stack.pop() for _ in range(node.arity))
-            stack.append(evals.intern(node.name, args))
-    return stack[0]
-
-
 def run_tree(evals: Evaluations, settings: TreeSettings, seed: int) -> int:
     """One run, until ``evals`` is done; returns the number of distinct expressions in the
     last population.
@@ -108,12 +92,12 @@ def run_tree(evals: Evaluations, settings: TreeSettings, seed: int) -> int:
         return gp.compile(tree, pset)(*(spec.get(ctx) for spec in language.inputs.values()))
 
     def evaluate(ind: Any) -> None:
-        errors = evals.score(expression_key(ind, evals), lambda ctx: predict(ind, ctx),
+        errors = evals.score(intern_tree(evals.table, ind), lambda ctx: predict(ind, ctx),
                              lambda: str(ind))
         ind.fitness.values = (fitness_error(errors),)
 
     def distinct(population: list[Any]) -> int:
-        return len({expression_key(ind, evals) for ind in population})
+        return len({intern_tree(evals.table, ind) for ind in population})
 
     population = toolbox.population(n=settings.population)
     for ind in population:
