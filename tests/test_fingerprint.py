@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import random
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.genome.graph import LossGraph, Node, pad
 from metapg_gp.zoo import ZOO, GraphBuilder, _Terms, sac
@@ -33,11 +36,13 @@ def _sac_with(policy: str = "plain", gamma_first: bool = True) -> LossGraph:
     return b.build(pol, b.op("sqdiff", y, t.qsa))
 
 
-def test_inactive_nodes_do_not_change_the_fingerprint() -> None:
+@settings(max_examples=25, deadline=None, derandomize=True, database=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_inactive_nodes_do_not_change_the_fingerprint(seed: int) -> None:
+    """Any padding (random inactive nodes) keeps the warm start's fingerprint."""
     base = fingerprint(sac())
     assert base.valid and base.digest
-    for seed in range(5):
-        assert fingerprint(pad(sac(), random.Random(seed), 60)).digest == base.digest
+    assert fingerprint(pad(sac(), random.Random(seed), 60)).digest == base.digest
 
 
 def test_identities_share_a_fingerprint() -> None:

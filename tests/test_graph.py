@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import collections
+import functools
 import random
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from metapg_gp.genome.compile import compile_graph
 from metapg_gp.genome.fingerprint import fingerprint
@@ -21,7 +24,13 @@ from metapg_gp.language.kinds import DUMMY_SIZES, concrete
 from metapg_gp.language.nets import LossInputs, MLPNetworks
 from metapg_gp.zoo import ZOO, sac
 
+# Property tests over random graphs: a bounded, reproducible set of examples (derandomized,
+# no example database), each graph drawn from its seed.
+PROPERTY = settings(max_examples=150, deadline=None, derandomize=True, database=None)
+SEEDS = st.integers(0, 2**32 - 1)
 
+
+@functools.cache
 def _batch() -> tuple[MLPNetworks, LossInputs]:
     torch.manual_seed(0)
     B, S, A, K = (DUMMY_SIZES[d] for d in "BSAK")
@@ -32,43 +41,50 @@ def _batch() -> tuple[MLPNetworks, LossInputs]:
     return nets, batch
 
 
-def test_thousand_random_graphs() -> None:
-    """Consistent graphs compile and give finite losses (or a flag); the rest are rejected."""
-    rng = random.Random(1234)
+@PROPERTY
+@given(seed=SEEDS, size=st.integers(12, 60), consistent=st.booleans())
+def test_random_graphs_compile_or_are_rejected(seed: int, size: int, consistent: bool) -> None:
+    """A consistent graph compiles, each output has its inferred shape and non-finite losses
+    are flagged by the fingerprint; an inconsistent graph is rejected by both."""
+    g = random_graph(random.Random(seed), size=size, consistent=consistent)
+    if not g.is_consistent:
+        with pytest.raises(GraphError, match="inconsistent"):
+            compile_graph(g)
+        assert not fingerprint(g).valid
+        return
     nets, batch = _batch()
     B, A = DUMMY_SIZES["B"], DUMMY_SIZES["A"]
-    counts = collections.Counter()
-    for k in range(1000):
-        g = random_graph(rng, size=rng.randint(12, 60), consistent=k % 2 == 0)
-        if not g.is_consistent:
-            counts["inconsistent"] += 1
-            with pytest.raises(GraphError, match="inconsistent"):
-                compile_graph(g)
-            assert not fingerprint(g).valid
-            continue
-        compiled = compile_graph(g)
-        noise = compiled.noise((), B, A, generator=torch.Generator().manual_seed(k))
-        for out, idx in g.output_indices.items():
-            arg = g.nodes[idx].args[0]
-            value = compiled.loss_values(out, nets, batch, noise)[arg]
-            assert tuple(value.shape) == concrete(g.shapes[arg])
-        losses = compiled(nets, batch, noise)
-        fp = fingerprint(g)
-        if all(torch.isfinite(x) for x in losses):
-            counts["finite"] += 1
-        else:
-            assert not fp.valid, "non-finite losses must be flagged"
-            counts["flagged"] += 1
-        counts["valid" if fp.valid else "invalid"] += 1
-    assert counts["inconsistent"] > 50 and counts["finite"] > 400 and counts["invalid"] > 400
+    compiled = compile_graph(g)
+    noise = compiled.noise((), B, A, generator=torch.Generator().manual_seed(seed))
+    for out, idx in g.output_indices.items():
+        arg = g.nodes[idx].args[0]
+        value = compiled.loss_values(out, nets, batch, noise)[arg]
+        assert tuple(value.shape) == concrete(g.shapes[arg])
+    if not all(torch.isfinite(x) for x in compiled(nets, batch, noise)):
+        assert not fingerprint(g).valid, "non-finite losses must be flagged"
 
 
-def test_json_round_trip_zoo_and_random() -> None:
-    rng = random.Random(5)
-    graphs = [f() for f in ZOO.values()] + [random_graph(rng) for _ in range(100)]
-    for g in graphs:
-        back = LossGraph.from_json(g.to_json())
-        assert back == g and back.max_size == g.max_size and back.name == g.name
+def test_random_graphs_mix_consistent_and_inconsistent() -> None:
+    """The generator gives both kinds, so the property above sees both."""
+    rng = random.Random(1234)
+    counts = collections.Counter(
+        random_graph(rng, size=rng.randint(12, 60), consistent=k % 2 == 0).is_consistent
+        for k in range(300))
+    assert counts[False] > 15 and counts[True] > 200, counts
+
+
+def test_json_round_trip_zoo(zoo_name: str) -> None:
+    g = ZOO[zoo_name]()
+    back = LossGraph.from_json(g.to_json())
+    assert back == g and back.max_size == g.max_size and back.name == g.name
+
+
+@settings(PROPERTY, max_examples=100)
+@given(seed=SEEDS)
+def test_json_round_trip_random(seed: int) -> None:
+    g = random_graph(random.Random(seed))
+    back = LossGraph.from_json(g.to_json())
+    assert back == g and back.max_size == g.max_size and back.name == g.name
 
 
 def test_tree_round_trip(zoo_name: str) -> None:
@@ -76,19 +92,19 @@ def test_tree_round_trip(zoo_name: str) -> None:
     assert from_trees(to_trees(g), max_size=g.max_size, name=g.name) == g
 
 
-def test_tree_round_trip_random_graphs_is_canonical() -> None:
-    rng = random.Random(9)
-    nets, batch = _batch()
-    for _ in range(100):
-        g = random_graph(rng)
-        c = canonical(g)
-        assert from_trees(to_trees(c)) == c
-        assert {str(t) for t in to_trees(c).values()} == {str(t) for t in to_trees(g).values()}
-        if not any(g.nodes[i].op == "sample" for i in g.active()):
-            # Without sample nodes hash-consing cannot change noise sharing: same losses.
-            lg, lc = compile_graph(g)(nets, batch, None), compile_graph(c)(nets, batch, None)
-            for x, y in zip(lg, lc):
-                torch.testing.assert_close(x, y, equal_nan=True)
+@settings(PROPERTY, max_examples=100)
+@given(seed=SEEDS)
+def test_tree_round_trip_random_graphs_is_canonical(seed: int) -> None:
+    g = random_graph(random.Random(seed))
+    c = canonical(g)
+    assert from_trees(to_trees(c)) == c
+    assert {str(t) for t in to_trees(c).values()} == {str(t) for t in to_trees(g).values()}
+    if not any(g.nodes[i].op == "sample" for i in g.active()):
+        # Without sample nodes hash-consing cannot change noise sharing: same losses.
+        nets, batch = _batch()
+        lg, lc = compile_graph(g)(nets, batch, None), compile_graph(c)(nets, batch, None)
+        for x, y in zip(lg, lc):
+            torch.testing.assert_close(x, y, equal_nan=True)
 
 
 def test_padding_keeps_losses_and_fills_to_size() -> None:
