@@ -10,7 +10,7 @@ from typing import Any
 
 import typer
 
-from metapg_gp.cli import fail, user_errors
+from metapg_gp.cli.base import fail, user_errors
 
 PASS_ARGS: dict[str, Any] = {"allow_extra_args": True, "ignore_unknown_options": True}
 """Context settings of a forwarding command: every argument goes to the script."""

@@ -8,7 +8,7 @@ from typing import Any
 
 import typer
 
-from metapg_gp.cli import (
+from metapg_gp.cli.base import (
     ADDRESS_HELP,
     BACKEND_HELP,
     THREADS_HELP,

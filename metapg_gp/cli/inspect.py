@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from metapg_gp.cli import fail, user_errors
+from metapg_gp.cli.base import fail, user_errors
 
 
 @user_errors

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import typer
 
-from metapg_gp.cli import THREADS_HELP, at_least, fail, user_errors
+from metapg_gp.cli.base import THREADS_HELP, at_least, fail, user_errors
 
 
 @user_errors
