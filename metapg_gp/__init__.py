@@ -4,10 +4,13 @@ Loss functions of an actor-critic algorithm are typed DAGs (:class:`LossGraph`) 
 paper's search language (App. A.1); DEAP's NSGA-II evolves them; a stable-baselines3 SAC
 subclass and a lockstep multi-seed trainer train agents with them; SymPy prints them.
 
-Heavy submodules are imported lazily, so ``import metapg_gp`` does no work. The package is
+What a user needs is exported here (``from metapg_gp import get_loss, evaluate, EvolvedSAC``;
+the registries' ``register_*`` / ``get_*`` pairs; :data:`__all__` lists every name), each
+imported on first access, so ``import metapg_gp`` does no work and has no side effect. The
+package is
 layered; each folder imports only from the ones before it (``tests/test_layout.py`` checks):
 
-1. ``errors``, ``status``, ``plugins``: base types;
+1. ``errors``, ``status``, ``plugins``, ``registry``: base types, the registry rule;
 2. ``language/``: kinds and shapes, the typed primitive set, the network contract, symbols;
 3. ``genome/``: the DAG, mutation, DEAP trees, compilation, the gradient fingerprint;
 4. ``zoo``, ``formulas``: the published losses and how a loss reads;
@@ -27,33 +30,46 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_LAZY = {
-    "LossGraph": "metapg_gp.genome.graph",
-    "GraphError": "metapg_gp.genome.graph",
-    "compile_graph": "metapg_gp.genome.compile",
-    "CompiledLoss": "metapg_gp.genome.compile",
-    "fingerprint": "metapg_gp.genome.fingerprint",
-    "mutate": "metapg_gp.genome.mutation",
-    "zoo": "metapg_gp.zoo",
-    "get_loss": "metapg_gp.zoo",
-    "formulas": "metapg_gp.formulas",
-    "EvolvedSAC": "metapg_gp.train.sb3",
-    "LockstepTrainer": "metapg_gp.train.lockstep",
-    "evaluate": "metapg_gp.scoring.evaluate",
-    "EvalResult": "metapg_gp.scoring.records",
-    "register_env": "metapg_gp.envs.registry",
-    "register_preset": "metapg_gp.search.presets",
-    "register_language": "metapg_gp.language.registry",
-    "MetaPGError": "metapg_gp.errors",
+# What a user needs, by the module that defines it; imported on first access (PEP 562).
+_EXPORTS: dict[str, tuple[str, ...]] = {
+    "metapg_gp.errors": ("ConfigError", "MetaPGError"),
+    "metapg_gp.registry": ("Registry",),
+    "metapg_gp.language.primitive_set": ("InputSpec", "OutputSpec", "PrimitiveError",
+                                         "TypedPrimitiveSet"),
+    "metapg_gp.language.registry": ("get_language", "register_language"),
+    "metapg_gp.genome.graph": ("GraphError", "LossGraph"),
+    "metapg_gp.genome.compile": ("CompiledLoss", "compile_graph"),
+    "metapg_gp.genome.fingerprint": ("fingerprint",),
+    "metapg_gp.genome.mutation": ("mutate",),
+    "metapg_gp.zoo": ("get_loss",),
+    "metapg_gp.train.hyperparams": ("SACHyperparams",),
+    "metapg_gp.train.sb3": ("EvolvedSAC",),
+    "metapg_gp.train.lockstep": ("LockstepTrainer",),
+    "metapg_gp.envs.spec": ("EnvSpec", "Protocol"),
+    "metapg_gp.envs.registry": ("get_env", "register_env"),
+    "metapg_gp.scoring.budgets": ("Budget", "get_budget", "register_budget"),
+    "metapg_gp.scoring.evaluate": ("evaluate",),
+    "metapg_gp.scoring.records": ("EvalResult",),
+    "metapg_gp.search.config": ("EvolutionConfig",),
+    "metapg_gp.search.evolve": ("Evolution", "EvolutionResult"),
+    "metapg_gp.search.presets": ("Preset", "get_preset", "register_preset"),
 }
+_SUBMODULES = ("formulas", "zoo")  # exported as modules: metapg_gp.formulas.show(...)
+_LAZY = {name: module for module, names in _EXPORTS.items() for name in names}
 
-__all__ = sorted(_LAZY) + ["__version__"]
+__all__ = sorted([*_LAZY, *_SUBMODULES, "__version__"])
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        module = importlib.import_module(_LAZY[name])
-        if name in ("zoo", "formulas"):
-            return module
-        return getattr(module, name)
-    raise AttributeError(f"module 'metapg_gp' has no attribute {name!r}")
+    if name in _SUBMODULES:
+        value = importlib.import_module(f"metapg_gp.{name}")
+    elif name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    else:
+        raise AttributeError(f"module 'metapg_gp' has no attribute {name!r}")
+    globals()[name] = value  # the next access skips __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

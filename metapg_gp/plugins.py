@@ -1,7 +1,8 @@
 """User extensions that every process sees (base layer).
 
-Registries (:func:`metapg_gp.envs.register_env`, :func:`metapg_gp.search.presets
-.register_preset`, :func:`metapg_gp.language.registry.register_language`) live in each
+Registries (:class:`metapg_gp.registry.Registry`: ``register_env`` / ``get_env``,
+``register_budget`` / ``get_budget``, ``register_preset`` / ``get_preset``,
+``register_language`` / ``get_language``, all exported by :mod:`metapg_gp`) live in each
 process. A name registered in a user's script is unknown to a worker process of the process
 or Ray backend, so registrations belong in an importable module named in the environment
 variable ``METAPG_PLUGINS`` (comma-separated module names): a registry that misses a name

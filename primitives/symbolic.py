@@ -35,7 +35,7 @@ import torch
 
 from metapg_gp.language.kinds import SCALAR, Shape, Tensor, broadcast
 from metapg_gp.language.primitive_set import InputSpec, OutputSpec, TypedPrimitiveSet
-from metapg_gp.language.registry import register_language
+from metapg_gp.language.registry import LANGUAGES, register_language
 
 LANGUAGE = "symbolic"
 TARGET = "primitives.symbolic:build_symbolic_set"
@@ -157,4 +157,5 @@ def build_symbolic_set() -> TypedPrimitiveSet:
 
 def register_symbolic() -> None:
     """Register this language as ``"symbolic"`` (idempotent)."""
-    register_language(LANGUAGE, TARGET)
+    if LANGUAGE not in LANGUAGES:
+        register_language(LANGUAGE, TARGET)

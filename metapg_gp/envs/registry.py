@@ -1,5 +1,6 @@
 """The env registry: the paper's RWRL, Gym and Brax envs (App. C, table "Environment
-parameters") and any env a user registers (:func:`register_env`, as gymnasium's ``register``).
+parameters") and any env a user registers (:func:`register_env` / :func:`get_env`, as
+gymnasium's ``register`` / ``make``, under the rule of :class:`metapg_gp.registry.Registry`).
 
 The paper's Brax Ant and Humanoid are built on gymnasium's MuJoCo ``Ant-v5`` /
 ``Humanoid-v5`` (see :mod:`metapg_gp.envs.locomotion` for why and how they are perturbed).
@@ -23,8 +24,7 @@ from metapg_gp.envs.locomotion import (
 )
 from metapg_gp.envs.pendulum import VectorPendulum, make_pendulum
 from metapg_gp.envs.spec import EnvSpec, Protocol
-from metapg_gp.errors import ConfigError
-from metapg_gp.plugins import load_plugins
+from metapg_gp.registry import Registry
 from metapg_gp.train.hyperparams import SACHyperparams
 
 # fmt: off
@@ -67,7 +67,7 @@ def _locomotion(robot: str, max_return: float, label: str) -> EnvSpec:
         description=f"{label} (paper: Brax; here MuJoCo), mass 0.8-1.2, friction 0.3-1.0, "
                     "torque 0.5-1.0, one at a time and combined")
 
-ENV_SPECS: dict[str, EnvSpec] = {
+ENV_SPECS: Registry[EnvSpec] = Registry("env", {
     "ant": _locomotion("ant", 10_000.0, "Ant-v5"),
     "humanoid": _locomotion("humanoid", 14_000.0, "Humanoid-v5"),
     "cartpole": EnvSpec(
@@ -96,7 +96,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         factory=partial(make_dmc, "walker"),
         description="RWRL Walker (dm_control), thigh length 0.1-0.7",
     ),
-}
+})
 
 
 def register_env(spec: EnvSpec, *, overwrite: bool = False) -> EnvSpec:
@@ -112,13 +112,10 @@ def register_env(spec: EnvSpec, *, overwrite: bool = False) -> EnvSpec:
     Raises:
         ConfigError: the name is taken (and ``overwrite`` is False).
     """
-    if spec.name in ENV_SPECS and not overwrite:
-        raise ConfigError(f"env {spec.name!r} is already registered (pass overwrite=True)")
-    ENV_SPECS[spec.name] = spec
-    return spec
+    return ENV_SPECS.register(spec.name, spec, overwrite=overwrite)
 
 
-def get_env_spec(name: str, task: str | None = None, protocol: str | None = None) -> EnvSpec:
+def get_env(name: str, task: str | None = None, protocol: str | None = None) -> EnvSpec:
     """The registered spec of ``name``, with ``task`` and ``protocol`` selected if given.
 
     Args:
@@ -129,13 +126,10 @@ def get_env_spec(name: str, task: str | None = None, protocol: str | None = None
     Raises:
         ConfigError: One line naming the bad name, task or protocol and the expected ones.
     """
-    if not isinstance(name, str):
-        raise ConfigError(f"env must be a name, got {type(name).__name__}")
-    if name not in ENV_SPECS:
-        load_plugins()
-    if name not in ENV_SPECS:
-        raise ConfigError(f"unknown env {name!r}; expected one of: {', '.join(sorted(ENV_SPECS))}")
-    return ENV_SPECS[name].with_task(task).with_protocol(protocol)
+    return ENV_SPECS.lookup(name).with_task(task).with_protocol(protocol)
 
 
-__all__ = ["ENV_SPECS", "EnvSpec", "Protocol", "VectorPendulum", "get_env_spec", "register_env"]
+get_env_spec = get_env  # the former name, kept while callers move to get_env
+
+__all__ = ["ENV_SPECS", "EnvSpec", "Protocol", "VectorPendulum", "get_env", "get_env_spec",
+           "register_env"]

@@ -158,8 +158,35 @@ class TypedPrimitiveSet(gp.PrimitiveSetTyped):
         spec = OpSpec(name, tuple(in_kinds), out_kind, fn, shape, sympy, context, stochastic)
         self._check(spec)
         self.ops[name] = spec
-        self.addPrimitive(fn, list(in_kinds), out_kind, name=name)
+        super().addPrimitive(fn, list(in_kinds), out_kind, name=name)
         return spec
+
+    # DEAP's own ways to extend a set skip the declaration checks, so they are refused here:
+    # operations come through add_op, inputs through the constructor's InputSpecs.
+    def addPrimitive(self, primitive: Any, in_types: Any, ret_type: Any,  # noqa: N802
+                     name: str | None = None) -> None:
+        """Refused: declare operations with :meth:`add_op` (it checks them)."""
+        raise PrimitiveError(self._refused("addPrimitive", name or primitive))
+
+    def addTerminal(self, terminal: Any, ret_type: Any,  # noqa: N802
+                    name: str | None = None) -> None:
+        """Refused: a language's terminals are its inputs; use :meth:`add_op` for the rest."""
+        raise PrimitiveError(self._refused("addTerminal", name or terminal))
+
+    def addEphemeralConstant(self, name: str, ephemeral: Any,  # noqa: N802
+                             ret_type: Any) -> None:
+        """Refused: a language's terminals are its inputs; use :meth:`add_op` for the rest."""
+        raise PrimitiveError(self._refused("addEphemeralConstant", name))
+
+    def addADF(self, adfset: Any) -> None:  # noqa: N802
+        """Refused: use :meth:`add_op`."""
+        raise PrimitiveError(self._refused("addADF", getattr(adfset, "name", adfset)))
+
+    def _refused(self, method: str, what: Any) -> str:
+        label = getattr(what, "__name__", what)
+        return (f"{type(self).__name__}.{method}({label!r}) skips the declaration checks: "
+                f"declare operations with add_op(name, in_kinds, out_kind, fn, shape=..., "
+                f"sympy=...) and inputs as InputSpecs of the constructor")
 
     def arg_shape(self, kind: type) -> Sequence[Shape | None]:
         """Candidate shapes of an argument of ``kind`` for checks."""

@@ -28,10 +28,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from metapg_gp.envs.registry import get_env_spec
+from metapg_gp.envs.registry import get_env
 from metapg_gp.envs.spec import EnvSpec
 from metapg_gp.errors import ConfigError
-from metapg_gp.plugins import load_plugins
+from metapg_gp.registry import Registry
 from metapg_gp.train.hyperparams import SACHyperparams
 
 # ~5-10x the CPU per seed-step of a lockstep SAC training on one thread (256x256: ~1.8 ms
@@ -132,7 +132,7 @@ class Budget:
         Raises:
             ConfigError: unknown env, task or protocol (one line).
         """
-        return get_env_spec(env, task=task, protocol=protocol or self.protocols.get(env))
+        return get_env(env, task=task, protocol=protocol or self.protocols.get(env))
 
     def episodes(self, spec: EnvSpec) -> int:
         return self.train_episodes.get(spec.name, spec.train_episodes)
@@ -195,7 +195,7 @@ _QUICK_HP = {"hidden": (64, 64), "learning_starts": 1000}
 # Ant / Humanoid: the paper trains 1,000 episodes (App. C) and evaluates N_eval = 32 (Sec. 4).
 # Quick (see the module docstring): ~5 CPU-min per Ant evaluation with 4 seeds here.
 _BRAX = ("ant", "humanoid")
-BUDGETS: dict[str, Budget] = {
+BUDGETS: Registry[Budget] = Registry("budget", {
     "paper": Budget(name="paper", train_episodes={"ant": 1000, "humanoid": 1000},
                     eval_episodes=20, env_eval_episodes=dict.fromkeys(_BRAX, 32),
                     hurdle=Hurdle(train_episodes=100, eval_episodes=5, threshold=0.6)),
@@ -206,7 +206,7 @@ BUDGETS: dict[str, Budget] = {
                     protocols={"pendulum": "train200-eval200"},
                     hurdle=Hurdle(train_episodes=40, eval_episodes=3, threshold=0.5,
                                   hyperparams=_QUICK_HP)),
-}
+})
 
 
 def register_budget(budget: Budget, *, overwrite: bool = False) -> Budget:
@@ -216,22 +216,13 @@ def register_budget(budget: Budget, *, overwrite: bool = False) -> Budget:
     Raises:
         ConfigError: the name is taken (and ``overwrite`` is False).
     """
-    if budget.name in BUDGETS and not overwrite:
-        raise ConfigError(f"budget {budget.name!r} is already registered (pass overwrite=True)")
-    BUDGETS[budget.name] = budget
-    return budget
+    return BUDGETS.register(budget.name, budget, overwrite=overwrite)
 
 
 def get_budget(name: str | Budget) -> Budget:
-    """A budget by name.
+    """A budget by name (a :class:`Budget` is returned as it is).
 
     Raises:
         ConfigError: one line for unknown names.
     """
-    if isinstance(name, Budget):
-        return name
-    if isinstance(name, str) and name not in BUDGETS:
-        load_plugins()
-    if not isinstance(name, str) or name not in BUDGETS:
-        raise ConfigError(f"unknown budget {name!r}; expected one of: {', '.join(BUDGETS)}")
-    return BUDGETS[name]
+    return name if isinstance(name, Budget) else BUDGETS.lookup(name)

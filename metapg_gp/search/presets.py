@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from metapg_gp.errors import ConfigError
-from metapg_gp.plugins import load_plugins
+from metapg_gp.registry import Registry
 from metapg_gp.search.config import EvolutionConfig
 
 
@@ -80,7 +80,7 @@ def _paper(env: str, label: str) -> Preset:
                               "~100K evaluations, 10 seeds")
 
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (
+PRESETS: Registry[Preset] = Registry("preset", {p.name: p for p in (
     Preset(name="pendulum-quick", env="pendulum", population=12, generations=5,
            max_evaluations=None, seeds=2, budget="quick",
            description="smoke run: a small front on Gym Pendulum in < 10 min on 2 cores"),
@@ -89,7 +89,7 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
     _paper("walker", "RWRL Walker"),
     _brax_paper("ant", "Brax Ant (MuJoCo Ant-v5 here)", 200_000),
     _brax_paper("humanoid", "Brax Humanoid (MuJoCo Humanoid-v5 here)", 50_000),
-)}
+)})
 DEFAULT_PRESET = "pendulum-quick"
 
 
@@ -100,10 +100,7 @@ def register_preset(preset: Preset, *, overwrite: bool = False) -> Preset:
     Raises:
         ConfigError: the name is taken (and ``overwrite`` is False).
     """
-    if preset.name in PRESETS and not overwrite:
-        raise ConfigError(f"preset {preset.name!r} is already registered (pass overwrite=True)")
-    PRESETS[preset.name] = preset
-    return preset
+    return PRESETS.register(preset.name, preset, overwrite=overwrite)
 
 
 def get_preset(name: str) -> Preset:
@@ -112,11 +109,7 @@ def get_preset(name: str) -> Preset:
     Raises:
         ConfigError: one line naming the bad name and the known ones.
     """
-    if name not in PRESETS:
-        load_plugins()
-    if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; expected one of: {', '.join(PRESETS)}")
-    return PRESETS[name]
+    return PRESETS.lookup(name)
 
 
 def resolve_config(preset: str | None = None, *, seeds: int | None = None,
@@ -141,7 +134,7 @@ def resolve_config(preset: str | None = None, *, seeds: int | None = None,
         ConfigError: one line naming the bad preset, file, setting or value.
         StoreError: a ``cache_from`` directory that is not a readable run store.
     """
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
     from metapg_gp.scoring.budgets import get_budget
     from metapg_gp.search.store import RunStore
     from metapg_gp.search.tasks import load_evaluator
@@ -155,7 +148,7 @@ def resolve_config(preset: str | None = None, *, seeds: int | None = None,
     spec = get_budget(config.budget).spec(config.env, protocol=config.protocol)
     config = config.with_(protocol=spec.protocol)
     if config.hurdle_env is not None:
-        get_env_spec(config.hurdle_env)
+        get_env(config.hurdle_env)
     load_evaluator(config.evaluator)
     for d in config.cache_from:
         RunStore.open(d, readonly=True).close()

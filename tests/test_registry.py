@@ -1,0 +1,192 @@
+"""One registry rule: envs, budgets, presets and languages register, refuse a taken name,
+overwrite on request, load plugins on a miss and word their errors alike; DEAP's own ways to
+extend the typed primitive set are refused in favour of ``add_op``."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pytest
+
+import metapg_gp
+from metapg_gp.errors import ConfigError
+from metapg_gp.language.kinds import Tensor
+from metapg_gp.language.primitive_set import PrimitiveError
+from metapg_gp.plugins import PLUGINS_VAR
+from metapg_gp.registry import Registry
+
+
+class Case(NamedTuple):
+    kind: str
+    registry: Registry[Any]
+    register: Callable[..., Any]  # register(name, **kw): registers a value named ``name``
+    get: Callable[[str], Any]
+    source: str  # plugin module source registering ``name``
+
+
+def _cases() -> list[Case]:
+    from metapg_gp import (
+        get_budget,
+        get_env,
+        get_language,
+        get_preset,
+        register_budget,
+        register_env,
+        register_language,
+        register_preset,
+    )
+    from metapg_gp.envs.registry import ENV_SPECS
+    from metapg_gp.language.registry import LANGUAGES
+    from metapg_gp.scoring.budgets import BUDGETS
+    from metapg_gp.search.presets import PRESETS
+
+    def env(name: str, **kw: Any) -> Any:
+        return register_env(dataclasses.replace(get_env("pendulum"), name=name), **kw)
+
+    def budget(name: str, **kw: Any) -> Any:
+        return register_budget(dataclasses.replace(get_budget("quick"), name=name), **kw)
+
+    def preset(name: str, **kw: Any) -> Any:
+        return register_preset(dataclasses.replace(get_preset("pendulum-quick"), name=name),
+                               **kw)
+
+    def language(name: str, **kw: Any) -> Any:
+        return register_language(name, "primitives.symbolic:build_symbolic_set", **kw)
+
+    def plugin(call: str) -> str:
+        return f"import dataclasses\nimport metapg_gp as m\n{call}\n"
+
+    return [
+        Case("env", ENV_SPECS, env, get_env, plugin(
+            "m.register_env(dataclasses.replace(m.get_env('pendulum'), name=NAME))")),
+        Case("budget", BUDGETS, budget, get_budget, plugin(
+            "m.register_budget(dataclasses.replace(m.get_budget('quick'), name=NAME))")),
+        Case("preset", PRESETS, preset, get_preset, plugin(
+            "m.register_preset(dataclasses.replace(m.get_preset('pendulum-quick'), "
+            "name=NAME))")),
+        Case("language", LANGUAGES, language, get_language, plugin(
+            "m.register_language(NAME, 'primitives.symbolic:build_symbolic_set')")),
+    ]
+
+
+CASES = {c.kind: c for c in _cases()}
+
+
+@pytest.fixture(params=sorted(CASES))
+def case(request: pytest.FixtureRequest) -> Iterator[Case]:
+    c = CASES[request.param]
+    before = dict(c.registry)
+    yield c
+    for name in set(c.registry) - set(before):
+        del c.registry[name]
+
+
+def test_register_then_get(case: Case) -> None:
+    value = case.register("mine")
+    assert case.registry["mine"] == value
+    got = case.get("mine")
+    if case.kind != "language":  # a language is the set its function builds
+        assert got.name == "mine"
+
+
+def test_a_taken_name_is_refused_unless_overwrite(case: Case) -> None:
+    case.register("mine")
+    with pytest.raises(ConfigError, match=rf"^{case.kind} 'mine' is already registered "
+                                          r"\(pass overwrite=True\)$"):
+        case.register("mine")
+    case.register("mine", overwrite=True)
+    assert "mine" in case.registry
+
+
+def test_unknown_and_bad_names_fail_in_one_line(case: Case) -> None:
+    with pytest.raises(ConfigError) as err:
+        case.get("no-such-name")
+    assert str(err.value) == (f"unknown {case.kind} 'no-such-name'; expected one of: "
+                              + ", ".join(sorted(case.registry)))
+    with pytest.raises(ConfigError, match=rf"^{case.kind} must be a name, got int$"):
+        case.get(3)  # type: ignore[arg-type]
+
+
+def test_a_miss_loads_the_plugins(case: Case, tmp_path: Path,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    module = f"registry_plugin_{case.kind}"
+    (tmp_path / f"{module}.py").write_text(case.source.replace("NAME", "'from-plugin'"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv(PLUGINS_VAR, module)
+    try:
+        case.get("from-plugin")
+        assert "from-plugin" in case.registry
+    finally:
+        sys.modules.pop(module, None)
+        case.registry.pop("from-plugin", None)
+
+
+def test_registries_are_one_class_with_paired_names() -> None:
+    assert all(isinstance(c.registry, Registry) for c in CASES.values())
+    for kind in CASES:
+        assert callable(getattr(metapg_gp, f"register_{kind}"))
+        assert callable(getattr(metapg_gp, f"get_{kind}"))
+
+
+# ------------------------------------------------------------------------------ languages
+def test_a_language_registers_a_module_level_function_by_its_import_path() -> None:
+    from metapg_gp.language.registry import LANGUAGES, get_language, register_language
+    from primitives.symbolic import build_symbolic_set
+
+    try:
+        assert register_language("by-function", build_symbolic_set) == \
+            "primitives.symbolic:build_symbolic_set"
+        assert tuple(get_language("by-function").ops) == tuple(build_symbolic_set().ops)
+    finally:
+        LANGUAGES.pop("by-function", None)
+
+
+@pytest.mark.parametrize("factory", [lambda: None, "no-colon", "primitives.symbolic:"],
+                         ids=["lambda", "no-colon", "no-function"])
+def test_a_language_without_an_import_path_is_refused(factory: Any) -> None:
+    from metapg_gp.language.registry import LANGUAGES, register_language
+
+    with pytest.raises(ConfigError, match="language 'bad'"):
+        register_language("bad", factory)
+    assert "bad" not in LANGUAGES
+
+
+def test_a_language_whose_path_does_not_import_fails_in_one_line() -> None:
+    from metapg_gp.language.registry import LANGUAGES, get_language, register_language
+
+    try:
+        register_language("missing", "no_such_module_anywhere:build")
+        with pytest.raises(ConfigError, match="language 'missing': cannot import"):
+            get_language("missing")
+    finally:
+        LANGUAGES.pop("missing", None)
+
+
+# ------------------------------------------------------------------------- primitive set
+@pytest.mark.parametrize("call", [
+    lambda p: p.addPrimitive(abs, [Tensor], Tensor, name="abs2"),
+    lambda p: p.addTerminal(1.0, Tensor, name="one"),
+    lambda p: p.addEphemeralConstant("c", lambda: 1.0, Tensor),
+    lambda p: p.addADF(p),
+], ids=["addPrimitive", "addTerminal", "addEphemeralConstant", "addADF"])
+def test_deaps_unchecked_extensions_are_refused_naming_add_op(call: Any) -> None:
+    from primitives.symbolic import build_symbolic_set
+
+    pset = build_symbolic_set()
+    before = (dict(pset.ops), pset.prims_count, pset.terms_count)
+    with pytest.raises(PrimitiveError, match=r"add_op\(name, in_kinds, out_kind, fn"):
+        call(pset)
+    assert (dict(pset.ops), pset.prims_count, pset.terms_count) == before
+
+
+def test_add_op_still_declares_through_deap() -> None:
+    from primitives.symbolic import build_symbolic_set
+
+    pset = build_symbolic_set()
+    n = pset.prims_count
+    pset.add_op("neg", [Tensor], Tensor, lambda x: -x, shape=lambda s: s, sympy=lambda x: -x)
+    assert pset.prims_count == n + 1 and "neg" in pset.mapping
