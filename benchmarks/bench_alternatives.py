@@ -191,9 +191,9 @@ def bench_processes(args: Args) -> dict[str, float]:
 
 
 def bench_vector_env(args: Args) -> dict[str, float]:
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
 
-    spec = get_env_spec("pendulum")
+    spec = get_env("pendulum")
     envs = [spec.make(seed=s) for s in range(args.seeds)]
     for i, e in enumerate(envs):
         e.reset(seed=i)

@@ -27,7 +27,7 @@ import gymnasium as gym
 import torch
 
 from benchmarks.settings import command, parse_settings
-from metapg_gp.envs import get_env_spec
+from metapg_gp.envs import get_env
 from metapg_gp.scoring.budgets import get_budget
 from metapg_gp.scoring.evaluate import evaluate
 
@@ -61,7 +61,7 @@ def _sb3_one_seed(args: Args) -> tuple[float, float]:
     """SB3 SAC on seed 0, then sequential grid evaluation; returns (seconds, f_perf)."""
     from stable_baselines3 import SAC
 
-    spec = get_env_spec("pendulum", protocol=args.protocol)
+    spec = get_env("pendulum", protocol=args.protocol)
     hp = get_budget("paper").hp(spec)
     start = time.perf_counter()
     env = _ScaleReward(spec.make(seed=0), hp.reward_scale)

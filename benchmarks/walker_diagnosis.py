@@ -99,10 +99,10 @@ def run_gradients(seeds: list[int], episodes: int) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.monitor import Monitor
 
-    from metapg_gp.envs.registry import get_env_spec
+    from metapg_gp.envs.registry import get_env
     from metapg_gp.train.sb3 import EvolvedSAC
 
-    spec = get_env_spec("walker")
+    spec = get_env("walker")
     hp = spec.hyperparams
     log: list[dict[str, float]] = []
 
@@ -134,11 +134,11 @@ def _cpu_s() -> float:
 def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> dict[str, Any]:
     """Train ``arm`` on Walker's training config and return its curves and final returns."""
     from metapg_gp.envs.grid import evaluate_policy_grid
-    from metapg_gp.envs.registry import get_env_spec
+    from metapg_gp.envs.registry import get_env
     from metapg_gp.train.baselines import train_sb3
     from metapg_gp.train.lockstep import train_lockstep
 
-    spec = get_env_spec("walker")
+    spec = get_env("walker")
     hp = spec.hyperparams
     total = episodes * spec.episode_length
     start, cpu0 = time.monotonic(), _cpu_s()

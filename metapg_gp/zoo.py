@@ -58,7 +58,7 @@ class GraphBuilder:
                                    language=self.language, name=name))
 
 
-class _Terms:
+class LossTerms:
     """The building blocks the published losses share."""
 
     def __init__(self, b: GraphBuilder) -> None:
@@ -87,7 +87,7 @@ def sac() -> LossGraph:
     """Warm-start SAC (App. D): L_pi = log pi(ã_t|s_t) - min_i Q_i(s_t, ã_t);
     L_Qi = (r + gamma (min_i Q_targ_i(s_{t+1}, ã_{t+1}) - log pi(ã_{t+1}|s_{t+1})) - Q_i)^2."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = b.op("sub", t.lp, t.minq("critic", b.s, t.at))
     y = t.target(b.op("sub", t.minq("target_critic", b.s_next, t.an), t.lpn))
     return b.build(pol, b.op("sqdiff", y, t.qsa), name="sac")
@@ -96,7 +96,7 @@ def sac() -> LossGraph:
 def cartpole_perf() -> LossGraph:
     """RWRL Cartpole best performer (Sec. 4.3)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = b.op("sub", b.op("log", b.op("min2", b.op("exp", t.lpn), b.gamma)),
                t.minq("critic", b.s, t.at))
     y = t.target(t.q("target_critic", b.s_next, t.an))
@@ -106,7 +106,7 @@ def cartpole_perf() -> LossGraph:
 def cartpole_gen() -> LossGraph:
     """RWRL Cartpole best generalizer (Sec. 4.3)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = b.op("sub", t.lp, t.minq("critic", b.s_next, t.at))
     y = t.target(b.op("sub", t.minq("target_critic", b.s_next, t.at), t.lp))
     return b.build(pol, b.op("atan", b.op("sqdiff", y, t.qsa)), name="cartpole_gen")
@@ -115,7 +115,7 @@ def cartpole_gen() -> LossGraph:
 def walker_perf() -> LossGraph:
     """RWRL Walker best performer (App. E.1)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     y = t.target(b.op("sub", t.minq("target_critic", b.s_next, t.an),
                       b.op("atan", b.op("div", b.gamma, t.qsa))))
     pol = b.op("sub", y, t.q("critic", b.s, t.at))
@@ -125,7 +125,7 @@ def walker_perf() -> LossGraph:
 def walker_gen() -> LossGraph:
     """RWRL Walker best generalizer (App. E.1)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     lp01 = b.op("scale_0p1", t.lpn)
     qn = t.q("critic", b.s_next, t.an)
     ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
@@ -137,7 +137,7 @@ def walker_gen() -> LossGraph:
 def pendulum_perf() -> LossGraph:
     """Gym Pendulum best performer (App. E.1)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = b.op("sub", b.op("scale_2", b.op("atan", t.lp)), t.minq("critic", b.s, t.at))
     y = t.target(b.op("sub", t.q("target_critic", b.s_next, t.at), t.lp))
     return b.build(pol, b.op("sqdiff", y, t.qsa), name="pendulum_perf")
@@ -146,21 +146,21 @@ def pendulum_perf() -> LossGraph:
 def pendulum_gen() -> LossGraph:
     """Gym Pendulum best generalizer (App. E.1)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     loglp = b.op("log", t.lp)
     pol = b.op("sub", loglp, t.minq("critic", b.s, t.at))
     y = t.target(b.op("sub", t.q("target_critic", b.s_next, t.at), loglp))
     return b.build(pol, b.op("sqdiff", y, t.qsa), name="pendulum_gen")
 
 
-def _brax_policy(b: GraphBuilder, t: _Terms) -> int:
+def _brax_policy(b: GraphBuilder, t: LossTerms) -> int:
     return b.op("sub", t.lpn, b.op("min_last", t.qsa))
 
 
 def ant_perf() -> LossGraph:
     """Brax Ant best performer (App. E.2)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = _brax_policy(b, t)
     y = t.target(b.op("sub", t.minq("target_critic", b.s, t.an), b.gamma))
     c1 = t.target(b.op("sub", t.minq("critic", b.s_next, t.an), b.gamma))
@@ -171,7 +171,7 @@ def ant_perf() -> LossGraph:
 def humanoid_perf() -> LossGraph:
     """Brax Humanoid best performer (App. E.2)."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = _brax_policy(b, t)
     c2 = t.target(b.op("sub", t.minq("target_critic", b.s, t.an), t.lpn))
     cri = b.op("mul2", b.op("sqdiff", c2, t.qsa), c2)

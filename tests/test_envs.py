@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from metapg_gp.envs import ENV_SPECS, EnvSpec, Protocol, VectorPendulum, get_env_spec
+from metapg_gp.envs import ENV_SPECS, EnvSpec, Protocol, VectorPendulum, get_env
 from metapg_gp.envs.grid import episode_seed, evaluate_policy_grid
 
 # Envs left out of test_default_config_equals_library_env, with the reason.
@@ -211,7 +211,7 @@ def test_registry_matches_paper() -> None:
 
 @pytest.mark.parametrize(("name", "task"), SPEC_TASKS)
 def test_default_config_equals_library_env(name: str, task: str) -> None:
-    spec, seed = get_env_spec(name, task), 7
+    spec, seed = get_env(name, task), 7
     env, ref = spec.make(seed=seed), REFERENCES[name](task, seed)
     np.testing.assert_array_equal(env.reset()[0], ref.reset())
     rng = np.random.default_rng(0)
@@ -328,14 +328,14 @@ def test_normalize_is_linear_and_clipped(name: str) -> None:
 
 def test_get_env_spec_errors_are_one_line() -> None:
     with pytest.raises(ValueError) as bad_name:
-        get_env_spec("foo")
+        get_env("foo")
     message = str(bad_name.value)
     assert "\n" not in message and "'foo'" in message
     assert message.endswith("expected one of: " + ", ".join(sorted(ENV_SPECS)))
     with pytest.raises(ValueError, match="unknown task 'run' for env 'walker'"):
-        get_env_spec("walker", "run")
-    assert get_env_spec("cartpole", "balance").task == "balance"
-    assert get_env_spec("cartpole").task == "swingup"
+        get_env("walker", "run")
+    assert get_env("cartpole", "balance").task == "balance"
+    assert get_env("cartpole").task == "swingup"
 
 
 def test_import_does_no_work() -> None:
@@ -358,7 +358,7 @@ def test_budget_protocol_defaults_and_explicit_choice() -> None:
     from metapg_gp.scoring.budgets import get_budget
 
     quick, paper = get_budget("quick"), get_budget("paper")
-    pendulum = get_env_spec("pendulum")
+    pendulum = get_env("pendulum")
     assert quick.spec("pendulum").protocol == "train200-eval200"
     assert paper.spec("pendulum").protocol == pendulum.paper_protocol
     assert quick.spec("pendulum", protocol="paper").protocol == pendulum.paper_protocol

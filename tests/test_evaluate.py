@@ -17,7 +17,7 @@ from metapg_gp.genome.graph import LossGraph, Node
 from metapg_gp.scoring.budgets import Budget, Hurdle, get_budget
 from metapg_gp.scoring.evaluate import evaluate
 from metapg_gp.scoring.records import Status, failure_score
-from metapg_gp.zoo import GraphBuilder, _Terms, sac
+from metapg_gp.zoo import GraphBuilder, LossTerms, sac
 
 TINY = Budget(name="tiny", train_episodes={"pendulum": 3}, eval_episodes=1,
               hyperparams={"hidden": (16, 16), "learning_starts": 200})
@@ -28,7 +28,7 @@ def _bad_graphs() -> dict[Status, LossGraph]:
     inconsistent = LossGraph([*nodes[:-2], Node("add2", (3, 5)), nodes[-2],
                               Node("critic_loss", (len(nodes) - 2,))])
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     y = t.target(b.op("sub", t.minq("target_critic", b.s_next, t.an), t.lpn))
     critic = b.op("sqdiff", y, t.qsa)
     no_signal = b.build(b.op("mul2", b.r, b.gamma), critic)

@@ -9,13 +9,13 @@ from hypothesis import strategies as st
 
 from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.genome.graph import LossGraph, Node, pad
-from metapg_gp.zoo import ZOO, GraphBuilder, _Terms, sac
+from metapg_gp.zoo import ZOO, GraphBuilder, LossTerms, sac
 
 
 def _sac_with(policy: str = "plain", gamma_first: bool = True) -> LossGraph:
     """SAC written in a few equivalent or different ways."""
     b = GraphBuilder()
-    t = _Terms(b)
+    t = LossTerms(b)
     pol = b.op("sub", t.lp, t.minq("critic", b.s, t.at))
     if policy == "plus_zero_times":   # pol + 0 * r, with 0 built as (r - r)
         pol = b.op("add2", pol, b.op("mul2", b.op("sub", b.r, b.r), t.qsa))

@@ -19,14 +19,14 @@ from metapg_gp.search.store import RunStore
 def test_register_env_and_preset(tmp_path: Path) -> None:
     from dataclasses import replace
 
-    from metapg_gp.envs import ENV_SPECS, get_env_spec, register_env
+    from metapg_gp.envs import ENV_SPECS, get_env, register_env
     from metapg_gp.search.presets import PRESETS, Preset, get_preset, register_preset
 
-    heavy = replace(get_env_spec("pendulum"), name="heavy-pendulum",
+    heavy = replace(get_env("pendulum"), name="heavy-pendulum",
                     train_config={"mass": 2.0, "length": 1.0})
     try:
         register_env(heavy)
-        assert get_env_spec("heavy-pendulum").make(seed=0).unwrapped.m == 2.0
+        assert get_env("heavy-pendulum").make(seed=0).unwrapped.m == 2.0
         with pytest.raises(ConfigError, match="already registered"):
             register_env(heavy)
         register_preset(Preset(name="heavy-quick", env="heavy-pendulum", population=4,
@@ -42,9 +42,9 @@ def test_plugins_register_in_every_process(tmp_path: Path) -> None:
     preset, and the spawned workers of the process backend know the env."""
     (tmp_path / "my_plugin.py").write_text(
         "from dataclasses import replace\n"
-        "from metapg_gp.envs import get_env_spec, register_env\n"
+        "from metapg_gp.envs import get_env, register_env\n"
         "from metapg_gp.search.presets import Preset, register_preset\n"
-        "register_env(replace(get_env_spec('pendulum'), name='plugin-pendulum'))\n"
+        "register_env(replace(get_env('pendulum'), name='plugin-pendulum'))\n"
         "register_preset(Preset(name='plugin-quick', env='plugin-pendulum', population=3, "
         "generations=1, max_evaluations=None, seeds=2, budget='quick'))\n")
     env = {**os.environ, "METAPG_PLUGINS": "my_plugin",

@@ -23,12 +23,12 @@ build_actor_critic_set()
 from metapg_gp.reports.plots import plot_perturbations
 plot_perturbations({"a": {"p": {"values": [1, 2], "mean": [0.1, 0.2], "std": [0, 0]}}},
                    os.path.join(os.environ["OUT"], "x.png"))
-from metapg_gp.envs import get_env_spec
-get_env_spec("cartpole").make(seed=0)
+from metapg_gp.envs import get_env
+get_env("cartpole").make(seed=0)
 from metapg_gp.train import runtime
 from metapg_gp.train.lockstep import LockstepTrainer
 from metapg_gp.train.hyperparams import SACHyperparams
-t = LockstepTrainer("sac", lambda s: get_env_spec("pendulum").make(seed=s), [0],
+t = LockstepTrainer("sac", lambda s: get_env("pendulum").make(seed=s), [0],
                     SACHyperparams(hidden=(8,), learning_starts=5, batch_size=4))
 t.train(8)
 assert torch.equal(torch.get_rng_state(), state), "torch RNG changed"

@@ -99,8 +99,28 @@ def test_logs_entropy_and_actor_grad_norm() -> None:
 def test_rejects_entropy_coefficient() -> None:
     with pytest.raises(TypeError, match="alpha"):
         EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", ent_coef="auto")
-    with pytest.raises(TypeError, match="loss="):
-        EvolvedSAC("MlpPolicy", "Pendulum-v1")
+    with pytest.raises(ValueError, match="gSDE"):
+        EvolvedSAC("MlpPolicy", "Pendulum-v1", use_sde=True)
+
+
+def test_code_written_for_sb3_sac_runs_unchanged(tmp_path: Path) -> None:
+    """``SAC(...)`` -> ``EvolvedSAC(...)`` with no ``loss=``: the warm start trains, predicts,
+    saves and loads as SB3's SAC does."""
+    env = gym.make("Pendulum-v1")
+    model = EvolvedSAC("MlpPolicy", env, learning_starts=10, batch_size=8,
+                       policy_kwargs={"net_arch": [8]}, seed=0)
+    assert model.loss_graph.to_json() == get_loss("sac").to_json()
+    before = [p.detach().clone() for p in model.actor.parameters()]
+    model.learn(total_timesteps=40)
+    assert model.status == Status.OK and model.num_timesteps == 40
+    assert any(not torch.equal(a, p) for a, p in zip(before, model.actor.parameters()))
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
+    model.save(tmp_path / "model")
+    loaded = EvolvedSAC.load(tmp_path / "model", env=env)
+    assert loaded.loss_graph.to_json() == model.loss_graph.to_json()
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action)
 
 
 def test_save_load_roundtrip(tmp_path) -> None:

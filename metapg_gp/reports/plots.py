@@ -298,7 +298,7 @@ def _times_reached(view: Any) -> dict[str, int]:
 def plot_perturbation(view: Any, path: Path) -> Path | str:
     """Per-config returns of the best performer, best generalizer and SAC (Sec. 4.2 figures)
     of a run; a message instead when the records carry no ``extra["per_config"]``."""
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
 
     chosen = [("best performer", view.best("best-performer")),
               ("best generalizer", view.best("best-generalizer")),
@@ -319,7 +319,7 @@ def plot_perturbation(view: Any, path: Path) -> Path | str:
         return "skipping the perturbation plot: no member with finite scores"
     c = view.config
     try:
-        train = get_env_spec(c.env).train_config
+        train = get_env(c.env).train_config
     except MetaPGError:
         train = None
     return plot_perturbations(curves, path, train_config=train, n_seeds=len(seeds), env=c.env,

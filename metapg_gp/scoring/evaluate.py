@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from metapg_gp.envs import get_env_spec
+from metapg_gp.envs import get_env
 from metapg_gp.envs.grid import evaluate_policy_grid
 from metapg_gp.envs.spec import EnvSpec
 from metapg_gp.errors import ConfigError, MetaPGError
@@ -111,7 +111,7 @@ def _normalized_grid(policy: Any, spec: EnvSpec, configs: list[dict[str, float]]
 
 def _hurdle(graph: LossGraph, hurdle: Hurdle, env: str | None, device: str,
             deadline: _CPUDeadline, threads: int | None) -> float:
-    spec = get_env_spec(env or hurdle.env, protocol=hurdle.protocol)
+    spec = get_env(env or hurdle.env, protocol=hurdle.protocol)
     hp = spec.hyperparams.with_(**hurdle.hyperparams)
     result = _train_graph(graph, spec, hurdle.seeds, hurdle.train_episodes, hp, device, deadline,
                           "lockstep", threads)

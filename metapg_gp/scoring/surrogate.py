@@ -108,14 +108,14 @@ def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "qu
         **options: Other options of the real evaluator (protocol, threads, ...), ignored.
     """
     del device, options
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
     from metapg_gp.genome.fingerprint import fingerprint
 
     start = time.perf_counter()
     seeds = [int(s) for s in seeds]
     common: dict[str, Any] = {"seeds": seeds, "env": env, "budget": budget, "kappa": kappa}
     try:
-        spec = get_env_spec(env)
+        spec = get_env(env)
         fp = fingerprint(graph)
     except Exception as exc:
         return EvalResult.failure(Status.ERROR, str(exc), wall_time=time.perf_counter() - start,

@@ -99,10 +99,10 @@ def meta_test(run_dir: str | Path, env: str, *, member: str = "best-generalizer"
     Returns:
         ``{"member", "env", "seeds", "record", "reference"}`` with the two records.
     """
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
     from metapg_gp.search.results import RunView
 
-    get_env_spec(env)
+    get_env(env)
     with RunStore.open(run_dir) as store:
         view = RunView(store)
         chosen = view.member(member)

@@ -43,6 +43,9 @@ from metapg_gp.status import Status
 from metapg_gp.train import runtime
 from metapg_gp.zoo import get_loss
 
+DEFAULT_LOSS = "sac"
+"""The loss of ``EvolvedSAC(policy, env)`` without ``loss=``: the paper's warm start."""
+
 
 class SB3Networks:
     """:class:`~metapg_gp.language.nets.Networks` adapter over SB3's SAC modules.
@@ -103,7 +106,9 @@ class EvolvedSAC(SAC):
     Args:
         policy: SB3 policy (``"MlpPolicy"``).
         env: Environment or its id.
-        loss: The loss: a :class:`LossGraph`, a zoo name (``"sac"``) or a graph JSON path.
+        loss: The loss: a :class:`LossGraph`, a zoo name or a graph JSON path (default: the
+            warm start ``"sac"``: ``EvolvedSAC("MlpPolicy", env)`` trains SAC with alpha = 1
+            on rewards scaled by ``reward_scale``).
         reward_scale: Multiplies rewards before the loss (paper App. C: 5.0).
         threads: Torch intra-op threads during ``learn`` (default 1; None: leave torch's).
         log_every: Updates between two entropy / gradient-norm log points (0: never).
@@ -134,8 +139,8 @@ class EvolvedSAC(SAC):
         if kwargs.get("use_sde"):
             raise ValueError("EvolvedSAC does not support gSDE (use_sde=True)")
         init_model = kwargs.pop("_init_setup_model", True)
-        if loss is None and init_model:
-            raise TypeError("EvolvedSAC needs loss= (a LossGraph, zoo name or JSON path)")
+        if loss is None and init_model:  # (SB3's load builds without a loss, then sets it)
+            loss = DEFAULT_LOSS
         graph = get_loss(loss) if loss is not None else None
         if graph is not None:
             fp = fingerprint(graph)

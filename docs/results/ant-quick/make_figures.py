@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from metapg_gp.envs import get_env_spec  # noqa: E402
+from metapg_gp.envs import get_env  # noqa: E402
 from metapg_gp.reports import plots  # noqa: E402
 from metapg_gp.reports.plots import plot_perturbations, plot_training_curves, title_of  # noqa: E402
 
@@ -36,7 +36,7 @@ LABELS = {"mass": "mass coefficient", "friction": "friction coefficient",
 def main(out: Path, env: str, run_dir: Path) -> None:
     cells = [c for c in json.loads((out / f"{env}-cells.json").read_text())
              if c["status"] == "ok"]
-    spec = get_env_spec(env)
+    spec = get_env(env)
     plots.PARAM_LABELS = {**plots.PARAM_LABELS, **LABELS}
     rec = cells[0]
     title = title_of(env, rec["seeds"], rec["budget"], rec["protocol"])
