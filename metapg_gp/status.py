@@ -2,7 +2,7 @@
 
 The trainers report :attr:`Status.OK` or :attr:`Status.NONFINITE` per seed; an evaluation
 record carries one status, and every status but ``ok`` is a failure ranked below every
-attainable score (DESIGN.md "Failure rules").
+attainable score (docs/design.md "Failure rules").
 """
 
 from __future__ import annotations

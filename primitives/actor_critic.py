@@ -1,4 +1,5 @@
-"""The paper's actor-critic search language (App. A.1, "List of nodes"), typed as DESIGN.md.
+"""The paper's actor-critic search language (App. A.1, "List of nodes"), typed as
+docs/design.md "The search language" says.
 
 Inputs: ``policy`` (pi), ``critic`` (all K critics, ``[B,K]`` when applied), ``target_critic``,
 ``s``, ``s_next``, ``a``, ``r``, ``gamma`` (= gamma * (1 - done)). Outputs: ``policy_loss``

@@ -1,4 +1,4 @@
-"""Lockstep trainer (DESIGN.md "Compile and train"): each seed's update equals a single-agent
+"""Lockstep trainer (docs/design.md "Compile and train"): each seed's update equals a single-agent
 update (EvolvedSAC's and a plain MLPNetworks + torch Adam one) on the same batch and noise,
 non-finite seeds are frozen without touching the others, runs are deterministic, and
 (slow) three seeds learn Pendulum-v1."""
@@ -170,7 +170,7 @@ def test_nan_seed_is_frozen_and_others_untouched() -> None:
 
 
 def test_nonfinite_graph_stops_every_seed_without_raising() -> None:
-    from test_train_sb3 import overflow_graph  # pytest puts tests/ on sys.path
+    from test_train_sb3 import overflow_graph  # a sibling test module
 
     res = train_lockstep(overflow_graph(), pendulum, [0, 1], _small_hp(), total_steps=150)
     assert res.status == (Status.NONFINITE, Status.NONFINITE)
@@ -233,7 +233,7 @@ def test_lockstep_three_seeds_learn_pendulum() -> None:
 
 
 def test_trainers_default_to_one_thread() -> None:
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
 
     seen: list[int] = []
 
@@ -245,7 +245,7 @@ def test_trainers_default_to_one_thread() -> None:
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        t = LockstepTrainer("sac", lambda s: Probe(get_env_spec("pendulum").make(seed=s)), [0],
+        t = LockstepTrainer("sac", lambda s: Probe(get_env("pendulum").make(seed=s)), [0],
                             SACHyperparams(hidden=(8,), learning_starts=5, batch_size=4))
         t.train(10)
         assert set(seen) == {1} and torch.get_num_threads() == 2

@@ -1,4 +1,4 @@
-"""EvolvedSAC (DESIGN.md "Compile and train"): same gradients as SB3 SAC for the SAC graph,
+"""EvolvedSAC (docs/design.md "Compile and train"): same gradients as SB3 SAC for the SAC graph,
 save/load of the graph, the non-finite stop, and (slow) learning on Pendulum-v1."""
 
 from __future__ import annotations

@@ -81,7 +81,7 @@ def set_thigh_length(root: Any, thigh_length: float) -> None:
 
     ``L`` is the capsule's half-length, so the thigh hangs from the hip down to -2L, where the
     leg's knee joint (0.25 above the leg body's origin) sits. ``L = 0.225`` reproduces the
-    default XML exactly (thigh pos -0.225, leg pos -0.7), as DESIGN.md's formula says.
+    default XML exactly (thigh pos -0.225, leg pos -0.7), as docs/design.md "Environments" says.
 
     Args:
         root: lxml root of the walker XML, edited in place.

@@ -1,4 +1,4 @@
-"""Compile a graph into a pure torch function (DESIGN.md "Compile and train").
+"""Compile a graph into a pure torch function (docs/design.md "Compile and train").
 
 :class:`CompiledGraph` walks the DAG once to fix the evaluation order of each output's active
 nodes; evaluating it runs only those nodes (no string ``eval``) on a language-defined context.

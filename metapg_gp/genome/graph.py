@@ -1,4 +1,4 @@
-"""The genome: a loss DAG stored as a list of nodes (DESIGN.md "The genome", CGP layout).
+"""The genome: a loss DAG stored as a list of nodes (docs/design.md "The genome", CGP layout).
 
 Input nodes come first in the language's fixed order, then operation nodes whose arguments
 point only at earlier nodes, then the output nodes (``policy_loss``, ``critic_loss``). The size

@@ -1,4 +1,4 @@
-"""Mutation of loss graphs (paper App. B, "Mutation"; DESIGN.md "The genome").
+"""Mutation of loss graphs (paper App. B, "Mutation"; docs/design.md "The genome").
 
 50% node mutation, 50% edge mutation. Node mutation replaces 1, 2, 4, 8 or 16 operation nodes
 with probabilities 1/2, 1/4, 1/8, 1/16, 1/16 by random ops with type-valid arguments; edge

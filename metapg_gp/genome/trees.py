@@ -1,4 +1,4 @@
-"""Conversion between a loss DAG and ``deap.gp.PrimitiveTree`` (DESIGN.md "The genome").
+"""Conversion between a loss DAG and ``deap.gp.PrimitiveTree`` (docs/design.md "The genome").
 
 Each output's active sub-DAG becomes one tree (shared nodes duplicated) for DEAP interop and
 printing; trees convert back to a DAG by hash-consing identical subtrees

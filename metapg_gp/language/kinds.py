@@ -1,4 +1,5 @@
-"""Kinds (DEAP types) and symbolic tensor shapes of the search language (DESIGN.md, App. A.1).
+"""Kinds (DEAP types) and symbolic tensor shapes of the search language (App. A.1;
+docs/design.md "Kinds and shapes").
 
 Every ``Tensor`` value is concretely a tensor ``[..., rows, cols]``; its symbolic shape is the
 pair ``(rows, cols)`` with rows in ``{"B", "1"}`` and cols in ``{"S", "A", "K", "1"}``. A

@@ -1,4 +1,5 @@
-"""The contract between a loss graph and the networks it trains (DESIGN.md "Compile and train").
+"""The contract between a loss graph and the networks it trains (docs/design.md "Compile and
+train").
 
 A compiled loss sees the networks only through :class:`Networks`, and the replay batch only
 through :class:`LossInputs`, so the SB3 subclass and the lockstep trainer share one compiled

@@ -265,7 +265,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         return EvalResult.failure(Status.ERROR, f"{type(exc).__name__}: {exc}",
                                   fingerprint=digest, wall_time=time.monotonic() - start,
                                   **record)
-    except Exception as exc:  # noqa: BLE001 - evaluate() never raises (DESIGN.md failure rules)
+    except Exception as exc:  # noqa: BLE001 - never raises (docs/design.md "Failure rules")
         status = Status.SIMULATOR_DIVERGED if _is_physics_error(exc) else Status.ERROR
         text = f"{type(exc).__name__}: {exc}"
         if status is Status.ERROR:

@@ -1,9 +1,9 @@
-"""The evaluation record: what ``evaluate`` returns and the run store keeps (DESIGN.md).
+"""The evaluation record: what ``evaluate`` returns and the run store keeps (docs/design.md).
 
 A record never carries a non-finite fitness. A failed evaluation keeps no scores; its
 objective value is :func:`failure_score`, a finite floor below every attainable
 stability-adjusted score, so a failed graph never dominates a working one in ``selNSGA2``
-(DESIGN.md "Milestone 2", failure score).
+(docs/design.md "Failure rules").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Training engines for loss graphs (DESIGN.md "Compile and train").
+"""Training engines for loss graphs (docs/design.md "Compile and train").
 
 - :mod:`metapg_gp.train.sb3`: ``EvolvedSAC``, stable-baselines3 SAC with a loss graph.
 - :mod:`metapg_gp.train.lockstep`: ``LockstepTrainer`` / ``train_lockstep``, N seeds of one

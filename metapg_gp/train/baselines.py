@@ -1,4 +1,4 @@
-"""SB3-trained agents behind the same scoring as evolved losses (DESIGN.md "Baselines").
+"""SB3-trained agents behind the same scoring as evolved losses (docs/design.md "Baselines").
 
 - ``evolved-sac``: :class:`~metapg_gp.train.sb3.EvolvedSAC` with a loss graph (the ``sb3``
   engine of ``evaluate``);

@@ -1,4 +1,4 @@
-"""One lockstep gradient step for N seeds of one loss graph (DESIGN.md "Compile and train").
+"""One lockstep gradient step for N seeds of one loss graph (docs/design.md "Compile and train").
 
 The order inside an update is SB3 SAC's, as in :class:`metapg_gp.train.sb3.EvolvedSAC`:
 critic loss -> critic Adam step -> policy loss with the updated critics -> actor Adam step ->

@@ -1,4 +1,4 @@
-"""CPU runtime settings for the trainers' hot loops (DESIGN.md "Performance notes").
+"""CPU runtime settings for the trainers' hot loops (docs/design.md "Threads and performance").
 
 **Threads.** Every library entry point (``evaluate``, both trainers, the CLI) trains on ONE
 torch intra-op thread unless asked for more (:func:`torch_threads`, scoped and restored).

@@ -1,6 +1,6 @@
 """N seeds' SAC networks as stacked tensors, evaluated as one batched matmul per layer.
 
-The lockstep trainer (DESIGN.md "Compile and train") trains N seeds of one loss graph at
+The lockstep trainer (docs/design.md "Compile and train") trains N seeds of one loss graph at
 once. Instead of ``vmap`` over N copies of ``nn.Linear`` modules, every layer of every seed
 (and of every one of the K critics) is one slice of a stacked weight ``[G, in, out]`` and a
 layer is one ``torch.baddbmm`` over ``G = N`` (actor) or ``G = N * K`` (critics), with a
@@ -130,9 +130,9 @@ class StackedNetworks:
 
     Holds references to the layer tensors (in-place updates are seen at once). Pass detached
     aliases for the networks a pass must not differentiate: the critic pass never trains the
-    actor and the policy pass never trains the critics (DESIGN.md: each loss trains only its
-    own networks), which saves recording the actor in one pass and the critics' weight
-    gradients in the other.
+    actor and the policy pass never trains the critics (docs/design.md "Gradients": each loss
+    trains only its own networks), which saves recording the actor in one pass and the
+    critics' weight gradients in the other.
 
     Args:
         actor: Actor layers (``G = N``), fused head last.
