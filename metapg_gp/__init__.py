@@ -34,10 +34,11 @@ __version__ = "0.1.0"
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "metapg_gp.errors": ("ConfigError", "MetaPGError"),
     "metapg_gp.registry": ("Registry",),
+    "metapg_gp.language.kinds": ("Tensor",),
     "metapg_gp.language.primitive_set": ("InputSpec", "OutputSpec", "PrimitiveError",
                                          "TypedPrimitiveSet"),
     "metapg_gp.language.registry": ("get_language", "register_language"),
-    "metapg_gp.genome.graph": ("GraphError", "LossGraph"),
+    "metapg_gp.genome.graph": ("GraphError", "LossGraph", "pad"),
     "metapg_gp.genome.compile": ("CompiledLoss", "compile_graph"),
     "metapg_gp.genome.fingerprint": ("fingerprint",),
     "metapg_gp.genome.mutation": ("mutate",),
