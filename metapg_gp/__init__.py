@@ -42,6 +42,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "metapg_gp.genome.compile": ("CompiledLoss", "compile_graph"),
     "metapg_gp.genome.fingerprint": ("fingerprint",),
     "metapg_gp.genome.mutation": ("mutate",),
+    "metapg_gp.genome.trees": ("from_trees", "to_trees"),
     "metapg_gp.zoo": ("get_loss",),
     "metapg_gp.train.hyperparams": ("SACHyperparams",),
     "metapg_gp.train.sb3": ("EvolvedSAC",),
