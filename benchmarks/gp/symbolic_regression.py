@@ -30,7 +30,6 @@ Run: ``python benchmarks/bench_gp.py`` or ``metapg bench gp`` (``--runs 2 --budg
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import statistics
@@ -39,6 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from benchmarks.settings import command, parse_settings
 from metapg_gp.train.runtime import torch_threads
 from primitives.symbolic import register_symbolic
 
@@ -246,31 +246,13 @@ def plot(summaries: Sequence[Summary], path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def flags(args: Args) -> str:
-    """The command-line flags that reproduce ``args``.
-
-    Args:
-        args: The settings.
-    """
-    return " ".join(f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(args).items()
-                    if v != "")
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        kind = {"int": int, "float": float, "str": str}[str(f.type)]
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    return p
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry (``metapg bench gp`` passes its remaining arguments here).
 
     Args:
         argv: Command-line arguments (default: ``sys.argv[1:]``).
     """
-    args = Args(**vars(_parser().parse_args(argv)))
+    args = parse_settings(Args, argv, __doc__)
     functions = list(NAMES) if args.functions == "all" else args.functions.split(",")
     methods = args.methods.split(",")
     bad = [m for m in methods if m not in METHODS]
@@ -311,5 +293,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / "table.md").write_text(markdown_table(summaries) + "\n")
         plot(summaries, out / "success_and_error.png")
         print(f"wrote {out}/runs.csv, summary.csv, table.md, success_and_error.png")
-    print(f"\nre-run: python benchmarks/bench_gp.py {flags(args)}")
+    print(f"\nre-run: {command('bench_gp', args)}")
     return 0
