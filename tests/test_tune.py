@@ -25,14 +25,18 @@ import pytest
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
+from metapg_gp.errors import ConfigError
 from metapg_gp.scoring.budgets import Budget
 from metapg_gp.scoring.fitness import summarize
 from metapg_gp.scoring.records import EvalResult, Status
-from metapg_gp.search import tune as tn
 from metapg_gp.search.backends import ProcessBackend
+from metapg_gp.search.tuning.config import TuneConfig
+from metapg_gp.search.tuning.results import TrialRow, choose
+from metapg_gp.search.tuning.spaces import grid_size, search_space, tuning_seeds
+from metapg_gp.search.tuning.study import Tuning, chosen_configs, load, tune
 
 HERE = Path(__file__).resolve().parent
-MODULE = Path(__file__).stem  # importable by this name: pytest puts tests/ on sys.path
+MODULE = Path(__file__).stem  # importable by this name (pytest imports test modules by name)
 FAKE = f"{MODULE}:fake_evaluate"
 SLOW_FAKE = f"{MODULE}:slow_fake_evaluate"
 TINY_EVAL = f"{MODULE}:tiny_evaluate"
@@ -85,7 +89,7 @@ def tiny_evaluate(graph: Any, env: str, seeds: list[int], budget: str,
     return evaluate(graph, env, seeds, TINY, **options)
 
 
-def _table(rows: list[tn.TrialRow]) -> list[tuple[Any, ...]]:
+def _table(rows: list[TrialRow]) -> list[tuple[Any, ...]]:
     return [(r.number, sorted(r.params.items()), r.status, r.values,
              sorted(r.scores.items())) for r in rows]
 
@@ -94,9 +98,9 @@ def _table(rows: list[tn.TrialRow]) -> list[tuple[Any, ...]]:
 def test_grid_sampler_enumerates_exactly_the_papers_324_configurations(tmp_path: Path) -> None:
     import optuna
 
-    config = tn.TuneConfig(loss="sac", env="pendulum", sampler="grid", seeds=1,
+    config = TuneConfig(loss="sac", env="pendulum", sampler="grid", seeds=1,
                            evaluator=FAKE, batch=108)
-    with tn.Tuning(tmp_path / "grid", config,
+    with Tuning(tmp_path / "grid", config,
                    storage=optuna.storages.InMemoryStorage()) as tuning:
         assert tuning.n_trials == 324
         result = tuning.run()
@@ -111,39 +115,39 @@ def test_grid_sampler_enumerates_exactly_the_papers_324_configurations(tmp_path:
 
 
 def test_search_spaces_are_the_papers_tables() -> None:
-    assert tn.search_space("rwrl_gym") == PAPER_RWRL
-    assert tn.search_space("brax") == PAPER_BRAX
-    ppo = tn.search_space("rwrl_gym", "sb3-ppo")  # what applies to PPO: no tau
+    assert search_space("rwrl_gym") == PAPER_RWRL
+    assert search_space("brax") == PAPER_BRAX
+    ppo = search_space("rwrl_gym", "sb3-ppo")  # what applies to PPO: no tau
     assert ppo == {k: v for k, v in PAPER_RWRL.items() if k != "tau"}
-    assert tn.grid_size(ppo) == 108
-    with pytest.raises(tn.ConfigError, match="no tuning grid"):
-        tn.search_space("mujoco")
+    assert grid_size(ppo) == 108
+    with pytest.raises(ConfigError, match="no tuning grid"):
+        search_space("mujoco")
 
 
 def test_tuning_seeds_are_disjoint_from_the_meta_validation_seeds() -> None:
-    seeds = tn.tuning_seeds(10)
+    seeds = tuning_seeds(10)
     assert seeds[0] == 3000 and len(seeds) == 10
     assert not set(seeds) & set(range(1000, 3000))
 
 
 # ---------------------------------------------------------------------------- selection
-def _row(n: int, perf: float | None, gen: float | None, status: str = "ok") -> tn.TrialRow:
+def _row(n: int, perf: float | None, gen: float | None, status: str = "ok") -> TrialRow:
     scores = {} if perf is None else {"f_perf_adj": perf, "f_gen_adj": gen}
-    return tn.TrialRow(number=n, params={"gamma": n}, scores=scores, status=status)
+    return TrialRow(number=n, params={"gamma": n}, scores=scores, status=status)
 
 
 def test_hpt_perf_and_hpt_gen_on_hand_made_trial_tables() -> None:
     rows = [_row(0, 0.80, 0.30), _row(1, 0.70, 0.50), _row(2, None, None, "nonfinite"),
             _row(3, 0.80, 0.40), _row(4, None, None, "running"), _row(5, 0.60, 0.50),
             _row(6, 0.95, 0.90, "timed_out")]  # a failed trial never wins, whatever it holds
-    chosen = tn.choose(rows)
+    chosen = choose(rows)
     assert chosen["hpt-perf"].number == 3  # tie on f_perf_adj: the better f_gen_adj
     assert chosen["hpt-gen"].number == 1   # tie on f_gen_adj: the better f_perf_adj
-    assert tn.choose([_row(0, 0.5, 0.5), _row(1, 0.5, 0.5)])["hpt-gen"].number == 0
-    one = tn.choose([_row(7, 0.9, 0.9), _row(8, None, None, "error")])
+    assert choose([_row(0, 0.5, 0.5), _row(1, 0.5, 0.5)])["hpt-gen"].number == 0
+    one = choose([_row(7, 0.9, 0.9), _row(8, None, None, "error")])
     assert one["hpt-perf"] is one["hpt-gen"] and one["hpt-perf"].number == 7
-    assert tn.choose([_row(0, None, None, "error"), _row(1, None, None, "running")]) == {}
-    assert tn.choose([_row(0, math.nan, 0.5)]) == {}
+    assert choose([_row(0, None, None, "error"), _row(1, None, None, "running")]) == {}
+    assert choose([_row(0, math.nan, 0.5)]) == {}
 
 
 # ---------------------------------------------------------------------------- resume
@@ -179,7 +183,7 @@ def test_killed_tuning_resumes_with_its_trials_and_its_best_configuration(
     assert "HPT Perf:" in r.stdout and "HPT Gen:" in r.stdout
     assert {"trials.csv", "trials.md", "chosen.json", "optuna.sqlite", "run.sqlite"} <= \
         {p.name for p in ref.iterdir()}
-    want = tn.load(ref)
+    want = load(ref)
 
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "metapg_gp.cli", "tune", *args, "--run-dir", str(killed),
@@ -204,12 +208,12 @@ def test_killed_tuning_resumes_with_its_trials_and_its_best_configuration(
     con = sqlite3.connect(killed / "run.sqlite")
     before = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
     con.close()
-    told = {r.number: r for r in tn.load(killed).rows if r.status != "running"}
+    told = {r.number: r for r in load(killed).rows if r.status != "running"}
 
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 0, res.stderr
     assert "resuming" in res.stderr
-    got = tn.load(killed)
+    got = load(killed)
     con = sqlite3.connect(killed / "run.sqlite")
     after = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
     con.close()
@@ -218,11 +222,11 @@ def test_killed_tuning_resumes_with_its_trials_and_its_best_configuration(
     assert _table(got.rows) == _table(want.rows)
     assert {k: v.number for k, v in got.chosen.items()} == \
         {k: v.number for k, v in want.chosen.items()}
-    assert tn.chosen_configs(killed) == tn.chosen_configs(ref)
+    assert chosen_configs(killed) == chosen_configs(ref)
 
     # repeating a finished tuning runs nothing; other settings are refused in one line
     r = runner.invoke(app, ["tune", *args, "--run-dir", str(ref), "--evaluator", FAKE])
-    assert r.exit_code == 0 and _table(tn.load(ref).rows) == _table(want.rows)
+    assert r.exit_code == 0 and _table(load(ref).rows) == _table(want.rows)
     r = runner.invoke(app, ["tune", *args[:-1], "--seed", "6", "--run-dir", str(ref),
                             "--evaluator", FAKE])
     assert r.exit_code == 2 and "other settings: seed 5 (given 6)" in r.output
@@ -275,16 +279,16 @@ def test_real_tiny_tuning_through_the_process_backend(tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get(
         "PYTHONPATH", "")]))
-    config = tn.TuneConfig(loss="sac", env="pendulum", sampler="random", trials=2, seeds=1,
+    config = TuneConfig(loss="sac", env="pendulum", sampler="random", trials=2, seeds=1,
                            budget="quick", batch=2, evaluator=TINY_EVAL)
     start = time.monotonic()
     with ProcessBackend(2) as be:
-        result = tn.tune(tmp_path / "t", config, backend=be)
+        result = tune(tmp_path / "t", config, backend=be)
     wall = time.monotonic() - start
     assert [r.status for r in result.rows] == ["ok", "ok"], [r.error for r in result.rows]
     assert all(r.wall_time and r.wall_time < wall for r in result.rows)
     assert set(result.chosen) == {"hpt-perf", "hpt-gen"}
-    configs = tn.chosen_configs(tmp_path / "t")
+    configs = chosen_configs(tmp_path / "t")
     assert configs["hpt-perf"] == result.chosen["hpt-perf"].params
     from metapg_gp.search.store import RunStore
 
@@ -304,11 +308,11 @@ def test_transfer_table_scores_tuned_rows_and_marks_the_rest(
 
     monkeypatch.setitem(budgets.BUDGETS, "tiny", TINY)  # the serial backend: this process
     root = tmp_path / "tune"
-    tn.tune(root / "walker_perf-pendulum",
-            tn.TuneConfig(loss="walker_perf", env="pendulum", trials=3, seeds=1,
+    tune(root / "walker_perf-pendulum",
+            TuneConfig(loss="walker_perf", env="pendulum", trials=3, seeds=1,
                           evaluator=FAKE))
-    tn.tune(root / "cartpole_gen-pendulum",  # a tuning of another loss under this name
-            tn.TuneConfig(loss="cartpole_perf", env="pendulum", trials=1, seeds=1,
+    tune(root / "cartpole_gen-pendulum",  # a tuning of another loss under this name
+            TuneConfig(loss="cartpole_perf", env="pendulum", trials=1, seeds=1,
                           evaluator=FAKE))
     out = tmp_path / "out"
     argv = ["reproduce", "transfer", "--env", "pendulum", "--seeds", "1", "--tuning-root",

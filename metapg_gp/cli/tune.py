@@ -125,11 +125,11 @@ def tune_cmd(
 ) -> None:
     """Tune LOSS's hyperparameters on ENV over the paper's grid (App. E.3) and name the HPT Perf
     and HPT Gen configurations; a killed tuning resumes when the command is repeated."""
+    from metapg_gp.search.backends import make_backend
+    from metapg_gp.search.tasks import DEFAULT_EVALUATOR, load_evaluator
     from metapg_gp.search.tuning import config as tc
     from metapg_gp.search.tuning.results import CHOICES, TrialRow
     from metapg_gp.search.tuning.study import Tuning
-    from metapg_gp.search.backends import make_backend
-    from metapg_gp.search.tasks import DEFAULT_EVALUATOR, load_evaluator
     from metapg_gp.zoo import ZOO
 
     at_least(trials, 1, "--trials")
