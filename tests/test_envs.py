@@ -326,7 +326,7 @@ def test_normalize_is_linear_and_clipped(name: str) -> None:
     np.testing.assert_allclose(got, [0.0, 0.0, 0.5, 1.0, 1.0])
 
 
-def test_get_env_spec_errors_are_one_line() -> None:
+def test_get_env_errors_are_one_line() -> None:
     with pytest.raises(ValueError) as bad_name:
         get_env("foo")
     message = str(bad_name.value)

@@ -4,14 +4,8 @@ suite's Ant and Humanoid (on MuJoCo Ant-v5 / Humanoid-v5, :mod:`~metapg_gp.envs.
 and lockstep grid evaluation. Importing this package builds no env."""
 
 from metapg_gp.envs.grid import episode_seed, evaluate_policy_grid
-from metapg_gp.envs.registry import (
-    ENV_SPECS,
-    VectorPendulum,
-    get_env,
-    get_env_spec,  # the former name of get_env, kept while callers move
-    register_env,
-)
+from metapg_gp.envs.registry import ENV_SPECS, VectorPendulum, get_env, register_env
 from metapg_gp.envs.spec import EnvSpec, Protocol
 
 __all__ = ["ENV_SPECS", "EnvSpec", "Protocol", "VectorPendulum", "episode_seed",
-           "evaluate_policy_grid", "get_env", "get_env_spec", "register_env"]
+           "evaluate_policy_grid", "get_env", "register_env"]

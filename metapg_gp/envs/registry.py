@@ -129,7 +129,4 @@ def get_env(name: str, task: str | None = None, protocol: str | None = None) -> 
     return ENV_SPECS.lookup(name).with_task(task).with_protocol(protocol)
 
 
-get_env_spec = get_env  # the former name, kept while callers move to get_env
-
-__all__ = ["ENV_SPECS", "EnvSpec", "Protocol", "VectorPendulum", "get_env", "get_env_spec",
-           "register_env"]
+__all__ = ["ENV_SPECS", "EnvSpec", "Protocol", "VectorPendulum", "get_env", "register_env"]
