@@ -1,0 +1,76 @@
+"""The verdict statistics cover at their nominal rate and follow rliable's definitions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from metapg_gp.scoring import stats
+
+
+def _coverage(n: int, reps: int = 2000, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    mu, sigma = 0.6, 0.1
+    hits = 0
+    for _ in range(reps):
+        iv = stats.mean_interval(rng.normal(mu, sigma, n))
+        hits += iv.low <= mu <= iv.high
+    return hits / reps
+
+
+@pytest.mark.parametrize("n", [3, 10])
+def test_mean_interval_covers_at_the_nominal_rate_for_normal_seeds(n: int) -> None:
+    assert abs(_coverage(n) - 0.95) < 0.03
+
+
+def test_paired_difference_covers_the_true_difference() -> None:
+    rng = np.random.default_rng(1)
+    hits, reps, n = 0, 2000, 10
+    for _ in range(reps):
+        seed_effect = rng.normal(0.0, 0.2, n)          # what a seed does to both rows
+        x = 0.70 + seed_effect + rng.normal(0, 0.05, n)
+        y = 0.65 + seed_effect + rng.normal(0, 0.05, n)
+        iv = stats.paired_difference(x, y)
+        hits += iv.low <= 0.05 <= iv.high
+    assert abs(hits / reps - 0.95) < 0.03
+
+
+def test_pairing_removes_the_shared_seed_effect() -> None:
+    rng = np.random.default_rng(2)
+    seed_effect = rng.normal(0, 0.3, 10)
+    x, y = 0.1 + seed_effect, seed_effect
+    assert stats.verdict(stats.paired_difference(x, y)) == "holds"
+    assert stats.verdict(stats.paired_difference(y, x)) == "reversed"
+
+
+def test_verdict_is_unresolved_when_the_interval_holds_zero() -> None:
+    iv = stats.paired_difference([0.1, -0.1, 0.05], [0.0, 0.0, 0.0])
+    assert stats.verdict(iv) == "unresolved at n = 3"
+
+
+def test_one_seed_has_no_interval() -> None:
+    iv = stats.mean_interval([0.5])
+    assert iv.value == 0.5 and math.isnan(iv.low) and math.isnan(iv.high)
+    assert stats.verdict(iv) == "unresolved at n = 1"
+
+
+def test_paired_needs_equal_lengths() -> None:
+    with pytest.raises(ValueError, match="one value per seed"):
+        stats.paired_difference([1.0, 2.0], [1.0])
+
+
+def test_std_is_the_population_std_of_the_fitness() -> None:
+    from metapg_gp.scoring.fitness import stability_adjusted
+
+    x = [0.2, 0.5, 0.9]
+    assert stats.std(x) == pytest.approx(np.std(x))
+    assert stability_adjusted(x) == pytest.approx(np.mean(x) - stats.std(x))
+
+
+def test_rliable_definitions() -> None:
+    assert stats.iqm([0, 1, 2, 3, 4, 5, 6, 100]) == pytest.approx(np.mean([2, 3, 4, 5]))
+    assert stats.probability_of_improvement([2, 3], [1, 1]) == 1.0
+    assert stats.probability_of_improvement([1, 1], [1, 1]) == 0.5
+    assert stats.probability_of_improvement([0, 2], [1, 1]) == 0.5
