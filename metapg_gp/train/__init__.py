@@ -2,7 +2,8 @@
 
 - :mod:`metapg_gp.train.sb3`: ``EvolvedSAC``, stable-baselines3 SAC with a loss graph.
 - :mod:`metapg_gp.train.lockstep`: ``LockstepTrainer`` / ``train_lockstep``, N seeds of one
-  graph trained at once in one process on stacked parameters.
+  graph trained at once in one process on stacked parameters; its envs (N seeds x E envs,
+  seeding and stepping) are :mod:`metapg_gp.train.seed_envs`.
 
 Submodules are imported on first use (no work at import time).
 """

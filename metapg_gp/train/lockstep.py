@@ -20,11 +20,12 @@ once (one forward pass), stores the seed's E transitions in its buffer (sub-env 
 ``gradient_steps`` updates, as Brax's SAC does per ``grad_updates_per_step``. Step counts
 (``train(steps)``, ``learning_starts``, ``env_steps``, episode ends) are transitions per seed,
 E per batched step; ``train(steps)`` runs batched steps until the seed has collected at least
-``steps`` more transitions (cumulatively, so chunked calls add up to the same run). Sub-env j of
-seed s first resets with seed :func:`sub_env_seeds` ``(s, E)[j]`` (drawn from a child of
-``SeedSequence(s)`` that no other stream uses); later episodes continue each sub-env's own
-generator. With one env per seed (E = 1, a plain ``gymnasium.Env``) every array, random draw
-and update is the one-env trainer's, bit for bit.
+``steps`` more transitions (cumulatively, so chunked calls add up to the same run). The envs,
+their seeding and their stepping are :class:`~metapg_gp.train.seed_envs.SeedEnvs`: sub-env j
+of seed s first resets with seed :func:`~metapg_gp.train.seed_envs.sub_env_seeds` ``(s, E)[j]``
+(drawn from a child of ``SeedSequence(s)`` that no other stream uses); later episodes continue
+each sub-env's own generator. With one env per seed (E = 1, a plain ``gymnasium.Env``) every
+array, random draw and update is the one-env trainer's, bit for bit.
 
 Updates run in the calling thread on ``threads`` intra-op threads, one by default (see
 :mod:`metapg_gp.train.runtime`: more threads are faster only on an otherwise idle machine).
@@ -47,12 +48,11 @@ import contextlib
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector import VectorEnv
 from torch import Tensor
 
 from metapg_gp.genome.compile import compile_graph
@@ -63,6 +63,7 @@ from metapg_gp.train.buffer import StackedReplayBuffer
 from metapg_gp.train.hyperparams import SACHyperparams
 from metapg_gp.train.learner import LockstepLearner
 from metapg_gp.train.mlp import mlp_forward
+from metapg_gp.train.seed_envs import SeedEnvs, seed_streams
 from metapg_gp.train.stacked import StackedParams
 from metapg_gp.zoo import get_loss
 
@@ -147,36 +148,6 @@ class LockstepResult:
     diagnostics: dict[str, list] = field(default_factory=dict)
 
 
-def _seed_streams(seed: int) -> tuple[int, int, int]:
-    """Independent seeds for init, training (torch) and warm-up actions (numpy)."""
-    a, b, c = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(3))
-    return a, b, c
-
-
-def sub_env_seeds(seed: int, n: int) -> list[int]:
-    """First-reset seeds of the ``n`` parallel envs of ``seed`` (when ``n > 1``): child 3 of
-    ``SeedSequence(seed)`` (children 0-2 are :func:`_seed_streams`), one 32-bit seed each."""
-    return [int(x) for x in
-            np.random.SeedSequence(seed, spawn_key=(3,)).generate_state(n)]
-
-
-def _vectorize(make_env: Callable[[int], Any], seed: int, n: int | None) -> Any:
-    """``make_env(seed)``, or a ``same_step`` SyncVectorEnv of ``n`` copies of it."""
-    env = make_env(seed)
-    if isinstance(env, VectorEnv):
-        if n is not None and n != env.num_envs:
-            raise ValueError(f"make_env({seed}) returned {env.num_envs} envs, "
-                             f"envs_per_seed is {n}")
-        if env.metadata.get("autoreset_mode") is not AutoresetMode.SAME_STEP:
-            raise ValueError("LockstepTrainer needs vector envs with autoreset_mode "
-                             f"same_step, got {env.metadata.get('autoreset_mode')}")
-        return env
-    if n is None or n == 1:
-        return env
-    fns = [lambda: env] + [lambda: make_env(seed)] * (n - 1)
-    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
-
-
 class LockstepTrainer:
     """Train N seeds of one loss graph together (see the module docstring).
 
@@ -222,20 +193,11 @@ class LockstepTrainer:
             envs_per_seed = self.hp.envs_per_seed
         if envs_per_seed is not None and envs_per_seed < 1:
             raise ValueError(f"envs_per_seed must be at least 1, got {envs_per_seed}")
-        self.envs = [_vectorize(make_env, s, envs_per_seed) for s in self.seeds]
-        self.vector = isinstance(self.envs[0], VectorEnv)
-        self.envs_per_seed = E = self.envs[0].num_envs if self.vector else 1
-        if self.vector:
-            space = self.envs[0].single_action_space
-            obs_space = self.envs[0].single_observation_space
-        else:
-            space, obs_space = self.envs[0].action_space, self.envs[0].observation_space
-        if not isinstance(space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
-            raise ValueError("LockstepTrainer needs Box observation and action spaces")
-        self.obs_dim = int(np.prod(obs_space.shape))
-        self.act_dim = int(np.prod(space.shape))
-        self.low = space.low.reshape(-1).astype(np.float32)
-        self.high = space.high.reshape(-1).astype(np.float32)
+        self.envs = SeedEnvs(make_env, self.seeds, envs_per_seed, self.hp.gamma)
+        self.vector, self.envs_per_seed = self.envs.vector, self.envs.envs_per_seed
+        E = self.envs_per_seed
+        self.obs_dim, self.act_dim = self.envs.obs_dim, self.envs.act_dim
+        self.low, self.high = self.envs.low, self.envs.high
         self.threads = threads
         N = len(self.seeds)
         self.check_every = check_every
@@ -246,7 +208,7 @@ class LockstepTrainer:
         capacity = buffer_capacity or self.hp.buffer_size
 
         hp, dev, S, A, B = self.hp, self.device, self.obs_dim, self.act_dim, self.hp.batch_size
-        streams = [_seed_streams(s) for s in self.seeds]
+        streams = [seed_streams(s) for s in self.seeds]
         self._np_rngs = [np.random.default_rng(c) for _, _, c in streams]
         params = StackedParams.init([torch.Generator().manual_seed(a) for a, _, _ in streams],
                                     S, A, hidden=hp.hidden, n_critics=hp.n_critics, device=dev)
@@ -263,29 +225,10 @@ class LockstepTrainer:
         self._act_noise = torch.zeros(N, E, A, device=dev)
         self._obs_t = torch.zeros(N, E, S, device=dev)
 
-        # Per seed and sub-env: [N, E, ...] (E = 1 for one env per seed)
-        self._obs = np.stack([self._reset(i, seed=s) for i, s in enumerate(self.seeds)])
-        self._ep_return = np.zeros((N, E))
-        self._episode_returns: list[list[float]] = [[] for _ in range(N)]
-        self._episode_ends: list[list[int]] = [[] for _ in range(N)]
         self._actions = np.zeros((N, E, self.act_dim), dtype=np.float32)
-        self._next_obs = np.zeros_like(self._obs)
-        self._first_obs = np.zeros_like(self._obs) if self.vector else self._obs
-        self._rewards = np.zeros((N, E), dtype=np.float32)
-        self._discounts = np.zeros((N, E), dtype=np.float32)
         self._target_steps = 0
-        self.env_steps = 0
         self.updates = 0
         self.wall_time_s = 0.0
-
-    def _reset(self, i: int, seed: int | None = None) -> np.ndarray:
-        """Seed ``i``'s first observations ``[E, S]`` (single env: ``[1, S]``)."""
-        if self.vector:
-            seeds = None if seed is None else sub_env_seeds(seed, self.envs_per_seed)
-            obs, _ = self.envs[i].reset(seed=seeds)
-            return np.asarray(obs, dtype=np.float32).reshape(self.envs_per_seed, -1)
-        obs, _ = self.envs[i].reset(seed=seed)
-        return np.asarray(obs, dtype=np.float32).reshape(1, -1)
 
     # ------------------------------------------------------------------ running
     @contextlib.contextmanager
@@ -353,61 +296,25 @@ class LockstepTrainer:
                 self._check_parameters()
 
     def _act(self) -> None:
-        self._obs_t.copy_(torch.from_numpy(self._obs))
+        self._obs_t.copy_(torch.from_numpy(self.envs.obs))
         for k, gen in enumerate(self._gens):
             self._act_noise[k].normal_(generator=gen)
         self._actions[:] = self.learner.act(self._obs_t, self._act_noise).cpu().numpy()
 
+    @property
+    def env_steps(self) -> int:
+        """Environment steps per seed so far (transitions: batched steps x envs per seed)."""
+        return self.envs.env_steps
+
     def _step_envs(self) -> None:
-        hp = self.hp
         # A seed whose parameters just went non-finite is frozen at its next update; until
         # then its (non-finite) action must not reach a simulator.
         np.nan_to_num(self._actions, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
-        env_actions = self.low + 0.5 * (self._actions + 1.0) * (self.high - self.low)
-        if self.vector:
-            self._step_vector_envs(env_actions)
-            return
-        next_obs, rewards, discounts = self._next_obs, self._rewards, self._discounts
-        self.env_steps += 1
-        done = []
-        for i, env in enumerate(self.envs):
-            o2, r, terminated, truncated, _ = env.step(env_actions[i, 0])
-            next_obs[i, 0] = np.asarray(o2, dtype=np.float32).reshape(-1)
-            rewards[i, 0] = r
-            discounts[i, 0] = hp.gamma * (1.0 - float(terminated))
-            self._ep_return[i, 0] += float(r)
-            if terminated or truncated:
-                self._episode_returns[i].append(float(self._ep_return[i, 0]))
-                self._episode_ends[i].append(self.env_steps)
-                self._ep_return[i, 0] = 0.0
-                done.append(i)
-        # s_next is the true last observation of an episode (SB3's terminal_observation).
-        self.buffer.add(self._obs, self._actions, hp.reward_scale * rewards, next_obs, discounts)
-        self._obs[:] = next_obs
-        for i in done:
-            self._obs[i] = self._reset(i)
-
-    def _step_vector_envs(self, env_actions: np.ndarray) -> None:
-        """One batched step of every seed's E envs; E transitions per seed to the buffer."""
-        hp = self.hp
-        next_obs, rewards, discounts = self._next_obs, self._rewards, self._discounts
-        first_obs = self._first_obs
-        self.env_steps += self.envs_per_seed
-        for i, env in enumerate(self.envs):
-            o2, r, terminated, truncated, info = env.step(env_actions[i])
-            o2 = np.asarray(o2, dtype=np.float32).reshape(self.envs_per_seed, -1)
-            next_obs[i] = first_obs[i] = o2
-            rewards[i] = r
-            discounts[i] = hp.gamma * (1.0 - np.asarray(terminated, dtype=np.float32))
-            self._ep_return[i] += np.asarray(r, dtype=np.float64)
-            for j in np.flatnonzero(np.logical_or(terminated, truncated)):
-                # s_next is the true last observation; o2[j] is the next episode's first
-                next_obs[i, j] = np.asarray(info["final_obs"][j], dtype=np.float32).reshape(-1)
-                self._episode_returns[i].append(float(self._ep_return[i, j]))
-                self._episode_ends[i].append(self.env_steps)
-                self._ep_return[i, j] = 0.0
-        self.buffer.add(self._obs, self._actions, hp.reward_scale * rewards, next_obs, discounts)
-        self._obs[:] = first_obs
+        envs = self.envs
+        envs.step(envs.to_env(self._actions))
+        self.buffer.add(envs.obs, self._actions, self.hp.reward_scale * envs.rewards,
+                        envs.next_obs, envs.discounts)
+        envs.advance()
 
     def _record_diagnostics(self) -> None:
         ent, norm = self.learner.last_entropy, self.learner.last_grad_norm
@@ -443,14 +350,13 @@ class LockstepTrainer:
         return LockstepResult(
             seeds=self.seeds, status=self.status,
             messages=tuple(self.learner.messages),
-            episode_returns=tuple(tuple(r) for r in self._episode_returns),
-            episode_ends=tuple(tuple(e) for e in self._episode_ends),
+            episode_returns=tuple(tuple(r) for r in self.envs.episode_returns),
+            episode_ends=tuple(tuple(e) for e in self.envs.episode_ends),
             policy=self.policy(), env_steps=self.env_steps, updates=self.updates,
             wall_time_s=self.wall_time_s, diagnostics=self.diagnostics)
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self.envs.close()
 
 
 def train_lockstep(graph: LossGraph | str, make_env: Callable[[int], gym.Env],
