@@ -237,9 +237,9 @@ class NSGA2Loop(Generic[Ind]):
 
     def run(self, population: Sequence[Ind] = (), *, stop: Callable[[], bool] = lambda: False,
             generations: int | None = None) -> LoopResult[Ind]:
-        """Initialize from ``population`` (unless a generation is done already), then step
-        until ``stop()`` or ``generations`` generations after the first; both are checked at
-        generation boundaries only.
+        """Initialize from ``population`` (unless generation 0 is done already, e.g. restored),
+        then step until ``stop()`` is true or generation ``generations`` is done; both are
+        checked at generation boundaries only.
 
         Args:
             population: ``P_0``.
