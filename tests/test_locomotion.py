@@ -26,7 +26,8 @@ from metapg_gp.scoring.evaluate import evaluate
 from metapg_gp.search.presets import get_preset
 from metapg_gp.status import Status
 from metapg_gp.train.hyperparams import SACHyperparams
-from metapg_gp.train.lockstep import LockstepTrainer, sub_env_seeds
+from metapg_gp.train.lockstep import LockstepTrainer
+from metapg_gp.train.seed_envs import sub_env_seeds
 
 ROBOTS = ("ant", "humanoid")
 TINY = SACHyperparams(hidden=(16, 16), batch_size=16, learning_starts=32,
