@@ -1,5 +1,5 @@
 """Asynchronous steady-state NSGA-II, re-mutation of duplicates and the front's hypervolume
-(issue "Search at scale"), on the surrogate evaluator."""
+on the surrogate evaluator."""
 
 from __future__ import annotations
 

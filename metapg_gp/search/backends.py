@@ -1,7 +1,7 @@
 """Where work runs: ``toolbox.map``-compatible serial, process and Ray backends.
 
-DESIGN.md "Evaluation backends". A backend runs any picklable callable on any inputs and knows
-nothing about what it computes (the evaluation task is :mod:`metapg_gp.search.tasks`); a
+docs/design.md "Evaluation backends". A backend runs any picklable callable on any inputs and
+knows nothing about what it computes (the evaluation task is :mod:`metapg_gp.search.tasks`); a
 callable that is a pure function of its input may be re-run after a worker dies (paper
 Sec. 3.3: individuals are evaluated in parallel). Every backend's
 ``map(fn, items, *, on_result=None, on_error=None)`` returns results in input order and calls
@@ -30,7 +30,8 @@ OnError = Callable[[Any, BaseException], Any]
 
 
 def limit_threads() -> None:
-    """Worker initializer: one torch thread per worker (DESIGN.md performance notes)."""
+    """Worker initializer: one torch thread per worker (docs/design.md, "Threads and
+    performance")."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch

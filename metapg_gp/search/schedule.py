@@ -1,6 +1,6 @@
 """The schedules of a run: the table that picks a config's loop (:data:`LOOPS`), and the
-asynchronous steady-state NSGA-II (``metapg evolve --schedule async``; DESIGN.md
-"Milestone 2: Async NSGA-II").
+asynchronous steady-state NSGA-II (``metapg evolve --schedule async``; docs/design.md
+"Asynchronous schedule").
 
 The paper's Algorithm 1 is generational: every generation waits for its slowest evaluation,
 and on a cluster evaluations differ tenfold (a hurdle rejection takes seconds, a full

@@ -1,4 +1,4 @@
-"""The run store: one SQLite database per run directory (DESIGN.md "Store and resume").
+"""The run store: one SQLite database per run directory (docs/design.md "Store and resume").
 
 WAL mode, written by the driver only. It holds the run config, every evaluation keyed by
 (fingerprint, env, seeds, budget, evaluator) with its graph JSON, status, scores, per-seed raw

@@ -1,7 +1,7 @@
 """What an evaluation is: :class:`EvalSpec` (how one phase evaluates graphs) and
 :class:`EvalTask` (one request), run by :func:`run_task` on any backend.
 
-DESIGN.md "Evaluation backends". An evaluation is a pure function of an :class:`EvalTask`
+docs/design.md "Evaluation backends". An evaluation is a pure function of an :class:`EvalTask`
 (graph JSON, env, seeds, budget, evaluator import path), so a task re-run after a worker dies
 gives the same record (paper Sec. 3.3: individuals are evaluated in parallel). The backends in
 :mod:`metapg_gp.search.backends` run any callable; :func:`run_task` is the one the cache hands
@@ -28,7 +28,7 @@ from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.store import eval_key
 
 DEFAULT_EVALUATOR = "metapg_gp.scoring.evaluate:evaluate"
-# Evaluator paths of milestone 1 (flat layout), so its run stores still resume.
+# Evaluator paths of the first, flat package layout, so run stores made then still resume.
 _MOVED = {"metapg_gp.evaluate:evaluate": DEFAULT_EVALUATOR,
           "metapg_gp.surrogate:evaluate": "metapg_gp.scoring.surrogate:evaluate",
           "metapg_gp.surrogate:slow_evaluate": "metapg_gp.scoring.surrogate:slow_evaluate"}
