@@ -1,5 +1,5 @@
-"""Trainer throughput: SB3 SAC vs EvolvedSAC vs the lockstep trainer (DESIGN.md "Performance
-notes"). Run: ``python benchmarks/bench_trainer.py`` or ``metapg bench trainer``.
+"""Trainer throughput: SB3 SAC vs EvolvedSAC vs the lockstep trainer (docs/design.md
+"Threads and performance"). Run: ``python benchmarks/bench_trainer.py`` or ``metapg bench trainer``.
 
 # what is measured
 - agent-updates/s, gradient updates only, on pre-filled replay buffers (Pendulum-v1, MLP

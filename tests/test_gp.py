@@ -1,5 +1,5 @@
 """The symbolic-regression language (``primitives/symbolic.py``) and the GP benchmark
-(``benchmarks/gp``, ``metapg bench gp``): issue 13, item 5(a)."""
+(``benchmarks/gp``, ``metapg bench gp``)."""
 
 from __future__ import annotations
 

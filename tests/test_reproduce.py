@@ -1,4 +1,4 @@
-"""Reproducing the paper (issue "Reproduce the paper"): the shipped numbers are the paper's,
+"""Reproducing the paper: the shipped numbers are the paper's,
 bootstrap intervals, the reproduce command end to end with a killed run resumed, and the
 entropy / gradient-norm log of both engines."""
 

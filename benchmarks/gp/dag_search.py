@@ -12,8 +12,8 @@ objectives: RMSE and the number of active nodes.
 its parent's place, neutral drift), padded with the repeats when fewer than the population
 size are distinct. Without it a population fills with copies of the two or three expressions
 on the (error, size) front (``selNSGA2`` keeps equal individuals in list order, so parents
-over their neutral offspring) and the search stalls; issue 13's item 2 (re-mutating repeated
-offspring) addresses the same collapse in ``metapg evolve``.
+over their neutral offspring) and the search stalls; ``metapg evolve --remutate`` (re-mutating
+repeated offspring) addresses the same collapse in the loss search.
 """
 
 from __future__ import annotations

@@ -34,12 +34,12 @@ WALKER_GRID = (0.1, 0.125, 0.15, 0.175, 0.2, 0.225, 0.25, 0.3,
 PENDULUM_GRID = (0.1, 0.2, 0.4, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0)
 CARTPOLE_GRID = tuple(round(0.1 * i, 1) for i in range(1, 31))
 
-# Pendulum-v1 ends at 200 steps; the paper's table gives 2,000 (DESIGN.md). Each choice is a
-# protocol; which one reproduces the paper's warm-start row was measured
+# Pendulum-v1 ends at 200 steps; the paper's table gives 2,000 (docs/design.md "Protocols").
+# Each choice is a protocol; which one reproduces the paper's warm-start row was measured
 # (docs/results/pendulum-protocol/README.md).
 PENDULUM_PROTOCOLS = (
     Protocol("train200-eval200", 200, 200,
-             "Pendulum-v1's 200-step episodes for training and evaluation (milestone 1)"),
+             "Pendulum-v1's 200-step episodes for training and evaluation"),
     Protocol("train200-eval2000", 200, 2000,
              "200-step training episodes, 2,000-step evaluation episodes"),
     Protocol("train2000-eval2000", 2000, 2000,

@@ -1,6 +1,6 @@
-"""Run exports (DESIGN.md "Store and resume"): ``pareto.json``, the dataset of Pareto-optimal
-losses (graph, formulas, scores of every phase), and ``logbook.csv``, one row per generation;
-and the :class:`Exports` callback that keeps them current during a run.
+"""Run exports (docs/design.md "Store and resume"): ``pareto.json``, the dataset of
+Pareto-optimal losses (graph, formulas, scores of every phase), and ``logbook.csv``, one row
+per generation; and the :class:`Exports` callback that keeps them current during a run.
 
 Files of a run directory: ``run.sqlite`` (the run store), ``logbook.csv``, ``pareto.json``
 (format ``metapg-pareto/1``), and after ``metapg plot`` ``population.png`` and

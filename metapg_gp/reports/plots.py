@@ -358,7 +358,7 @@ def plot_hypervolume(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: st
     data = {k: hypervolume_curve(v) for k, v in curves.items()}
     data = {k: v for k, v in data.items() if v["hypervolume"]}
     if not data:
-        raise MetaPGError("no hypervolume in the logbook (runs before milestone 2 lack it)")
+        raise MetaPGError("no hypervolume in the logbook (older runs lack it)")
     fig = new_figure(2)
     for j, (key, label) in enumerate((("evaluations", "trained evaluations"),
                                       ("cpu_hours", "CPU-hours"))):

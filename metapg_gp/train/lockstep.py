@@ -1,4 +1,4 @@
-"""Lockstep trainer: N seeds of one loss graph trained at once in one process (DESIGN.md
+"""Lockstep trainer: N seeds of one loss graph trained at once in one process (docs/design.md
 "Compile and train"; the paper trains every candidate loss on several seeds, Sec. 3.3).
 
 Each seed has its own environment (``make_env(seed)``), replay buffer, networks and Adam

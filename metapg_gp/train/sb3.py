@@ -1,4 +1,4 @@
-"""``EvolvedSAC``: stable-baselines3 SAC trained with an evolved loss graph (DESIGN.md
+"""``EvolvedSAC``: stable-baselines3 SAC trained with an evolved loss graph (docs/design.md
 "Compile and train"; paper Sec. 3.1, App. D).
 
 Only :meth:`EvolvedSAC.train` is re-implemented, line for line against SB3 2.x
@@ -226,7 +226,7 @@ class EvolvedSAC(SAC):
                 s_next=replay_data.next_observations,
                 gamma=(1 - replay_data.dones) * discounts,
             )
-            # One draw per gradient step, shared by both passes (DESIGN.md)
+            # One draw per gradient step, shared by both passes (docs/design.md "Update order")
             noise = loss.noise((), batch_size, act_dim, device=self.device)
 
             # Critic loss: the actor is a constant here (SB3's no_grad target)
