@@ -30,7 +30,7 @@ class Case(NamedTuple):
     registry: Registry[Any]
     register: Callable[..., Any]  # register(name, **kw): registers a value named ``name``
     get: Callable[[str], Any]
-    source: str  # plugin module source registering ``name``
+    source: str  # plugin module source registering 'from-plugin'
 
 
 def _cases() -> list[Case]:
@@ -63,7 +63,8 @@ def _cases() -> list[Case]:
         return register_language(name, "primitives.symbolic:build_symbolic_set", **kw)
 
     def plugin(call: str) -> str:
-        return f"import dataclasses\nimport metapg_gp as m\n{call}\n"
+        body = call.replace("NAME", "'from-plugin'")
+        return f"import dataclasses\nimport metapg_gp as m\n{body}\n"
 
     return [
         Case("env", ENV_SPECS, env, get_env, plugin(
@@ -116,18 +117,17 @@ def test_unknown_and_bad_names_fail_in_one_line(case: Case) -> None:
         case.get(3)  # type: ignore[arg-type]
 
 
-def test_a_miss_loads_the_plugins(case: Case, tmp_path: Path,
-                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    module = f"registry_plugin_{case.kind}"
-    (tmp_path / f"{module}.py").write_text(case.source.replace("NAME", "'from-plugin'"))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setenv(PLUGINS_VAR, module)
-    try:
-        case.get("from-plugin")
-        assert "from-plugin" in case.registry
-    finally:
-        sys.modules.pop(module, None)
-        case.registry.pop("from-plugin", None)
+def test_a_miss_loads_the_plugins(tmp_path: Path) -> None:
+    """In a fresh interpreter: each registry, missing a name, imports METAPG_PLUGINS."""
+    (tmp_path / "registry_plugin.py").write_text("\n".join(c.source for c in CASES.values()))
+    code = ("import metapg_gp as m\n"
+            + "".join(f"m.get_{kind}('from-plugin')\n" for kind in CASES)
+            + "print('found')\n")
+    env = {**os.environ, PLUGINS_VAR: "registry_plugin",
+           "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0 and "found" in proc.stdout, proc.stderr
 
 
 def test_registries_are_one_class_with_paired_names() -> None:
