@@ -139,11 +139,28 @@ def _unary(pset: TypedPrimitiveSet, name: str, fn: Callable[[torch.Tensor], torc
     pset.add_op(name, [Tensor], Tensor, fn, shape=shape, sympy=sym)
 
 
+def target_value(target_critic: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+                 state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """``Q_targ(s, a)`` as a constant: no gradient reaches any network through it.
+
+    The target critics are Polyak copies that are never trained, and a target *value* is a
+    constant of the update, as in every SAC/TD3/DDPG implementation (computed under
+    ``no_grad``). Without this, a policy loss that contains the bootstrapped target
+    ``r + gamma min_i Q_targ_i(s_{t+1}, ã_{t+1})`` — the paper's Walker performer (App. E.1) —
+    would also push the policy to *lower* the target critics' value of its next action, which
+    cancels most of its ``- Q(s_t, ã_t)`` improvement signal and kept that loss from learning
+    (measured: docs/results/walker-diagnosis). Losses whose policy loss has no target critic
+    (SAC and every other published loss) are unchanged.
+    """
+    return target_critic(state, action).detach()
+
+
 def _inputs() -> list[InputSpec]:
     return [
         InputSpec("policy", PolicyNet, None, sy.POLICY, lambda c: c.nets.policy),
         InputSpec("critic", CriticNet, None, sy.CRITIC, lambda c: c.nets.critic),
-        InputSpec("target_critic", CriticNet, None, sy.TARGET, lambda c: c.nets.target_critic),
+        InputSpec("target_critic", CriticNet, None, sy.TARGET,
+                  lambda c: functools.partial(target_value, c.nets.target_critic)),
         InputSpec("s", Tensor, ("B", "S"), sy.s_t, lambda c: c.batch.s),
         InputSpec("s_next", Tensor, ("B", "S"), sy.s_next, lambda c: c.batch.s_next),
         InputSpec("a", Tensor, ("B", "A"), sy.a_t, lambda c: c.batch.a),

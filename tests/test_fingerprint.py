@@ -70,3 +70,34 @@ def test_invalid_graphs_are_flagged_with_a_reason() -> None:
 
 def test_fingerprint_is_deterministic_across_calls() -> None:
     assert fingerprint(ZOO["walker_gen"]()) == fingerprint(ZOO["walker_gen"]())
+
+
+def test_target_critic_values_are_constants() -> None:
+    """No gradient reaches the policy through ``Q_targ``: the paper's Walker performer, whose
+    policy loss holds ``r + gamma (min_i Q_targ_i(s_{t+1}, ã_{t+1}) - ...)``, trains the policy
+    exactly as the same loss with that target behind a stop-gradient (same gradients, so the
+    same fingerprint), and a policy loss whose only path to the policy is a target critic has
+    no learning signal."""
+    from metapg_gp.zoo import GraphBuilder, get_loss
+
+    def walker(stop_target: bool) -> LossGraph:
+        b = GraphBuilder()
+        at = b.op("sample", b.op("dist", b.policy, b.s))
+        an = b.op("sample", b.op("dist", b.policy, b.s_next))
+        qsa = b.op("q", b.critic, b.s, b.a)
+        tq = b.op("min_last", b.op("q", b.target_critic, b.s_next, an))
+        y = b.op("add2", b.r, b.op("mul2", b.gamma,
+                                   b.op("sub", tq, b.op("atan", b.op("div", b.gamma, qsa)))))
+        pol = b.op("sub", b.op("stop_gradient", y) if stop_target else y,
+                   b.op("q", b.critic, b.s, at))
+        return b.build(pol, b.op("sqdiff", y, qsa))
+
+    printed = get_loss("walker_perf")
+    assert fingerprint(printed).digest == fingerprint(walker(False)).digest
+    assert fingerprint(printed).digest == fingerprint(walker(True)).digest
+    b = GraphBuilder()
+    an = b.op("sample", b.op("dist", b.policy, b.s_next))
+    only_target = b.op("neg", b.op("min_last", b.op("q", b.target_critic, b.s_next, an)))
+    graph = b.build(only_target, b.op("sqdiff", b.r, b.op("q", b.critic, b.s, b.a)))
+    fp = fingerprint(graph)
+    assert not fp.valid and "polic" in fp.reason

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import sympy
 from sympy import Abs, Min, atan, exp, log
 
@@ -77,3 +78,15 @@ def test_simplify_times_out_to_the_unsimplified_form() -> None:
     x = sympy.Symbol("x")
     hard = sum(sympy.sin(x + k) ** k for k in range(1, 40))
     assert fm.simplify(hard, timeout_s=0.05) == hard
+
+
+@pytest.mark.slow
+def test_walker_performer_learns_pendulum_at_the_quick_budget() -> None:
+    """The paper's Walker performer is a DDPG-like loss (``- Q(s_t, ã_t)``, no entropy): it
+    learns Pendulum as SAC does (f_perf ~0.86 on these seeds). When gradients still flowed
+    through the target critics into the policy it scored ~0.31, a random policy's level."""
+    from metapg_gp.scoring.evaluate import evaluate
+
+    result = evaluate("walker_perf", "pendulum", seeds=[0], budget="quick", hurdle=False)
+    assert result.status == "ok"
+    assert result.scores["f_perf"] > 0.6
