@@ -6,7 +6,10 @@ subexpressions are one node, so a sampled action used by both losses shares its 
 - ``sac``: warm start, App. D (alpha = 1; the reward scale is a trainer setting).
 - ``cartpole_perf`` / ``cartpole_gen``: RWRL Cartpole best performer / generalizer, Sec. 4.3.
 - ``walker_perf`` / ``walker_gen``, ``pendulum_perf`` / ``pendulum_gen``: App. E.1.
-- ``ant_perf`` / ``humanoid_perf``: Brax best performers, App. E.2 (max size 80).
+- ``ant_perf`` / ``humanoid_perf``: Brax best performers, App. E.2 (max size 80), as printed.
+- ``ant_perf_at`` / ``humanoid_perf_at``: our reading of those two, not the printed equations
+  (the policy loss's critic term at ã_t; the printed buffer action a_t leaves the actor no
+  gradient path from reward).
 
 Notation: ``Q(s, a)`` is the stack of critics ``[B, K]`` (a loss of that shape is one loss per
 critic, the paper's L_Qi); ``min_i`` is ``min_last``. The paper writes the Cartpole performer's
@@ -178,6 +181,34 @@ def humanoid_perf() -> LossGraph:
     return b.build(pol, cri, name="humanoid_perf", max_size=80)
 
 
+def _brax_policy_at(b: GraphBuilder, t: LossTerms) -> int:
+    return b.op("sub", t.lpn, t.minq("critic", b.s, t.at))
+
+
+def ant_perf_at() -> LossGraph:
+    """Our reading of the Brax Ant best performer, NOT the printed equation: the policy
+    loss's critic term at the policy's action, ``log pi(ã_{t+1}|s_{t+1}) - min_i Q_i(s_t,
+    ã_t)``. The printed ``min_i Q_i(s_t, a_t)`` (buffer action, :func:`ant_perf`) gives the
+    actor no gradient path from reward, so it cannot be what reached the paper's scores; the
+    paper writes the tilde for every other policy sample. The critic loss is as printed."""
+    b = GraphBuilder()
+    t = LossTerms(b)
+    y = t.target(b.op("sub", t.minq("target_critic", b.s, t.an), b.gamma))
+    c1 = t.target(b.op("sub", t.minq("critic", b.s_next, t.an), b.gamma))
+    cri = b.op("abs", b.op("mul2", b.op("sqdiff", y, t.qsa), c1))
+    return b.build(_brax_policy_at(b, t), cri, name="ant_perf_at", max_size=80)
+
+
+def humanoid_perf_at() -> LossGraph:
+    """Our reading of the Brax Humanoid best performer, NOT the printed equation (see
+    :func:`ant_perf_at`): policy loss ``log pi(ã_{t+1}|s_{t+1}) - min_i Q_i(s_t, ã_t)``."""
+    b = GraphBuilder()
+    t = LossTerms(b)
+    c2 = t.target(b.op("sub", t.minq("target_critic", b.s, t.an), t.lpn))
+    cri = b.op("mul2", b.op("sqdiff", c2, t.qsa), c2)
+    return b.build(_brax_policy_at(b, t), cri, name="humanoid_perf_at", max_size=80)
+
+
 ZOO: dict[str, Callable[[], LossGraph]] = {
     "sac": sac,
     "cartpole_perf": cartpole_perf,
@@ -188,6 +219,8 @@ ZOO: dict[str, Callable[[], LossGraph]] = {
     "pendulum_gen": pendulum_gen,
     "ant_perf": ant_perf,
     "humanoid_perf": humanoid_perf,
+    "ant_perf_at": ant_perf_at,
+    "humanoid_perf_at": humanoid_perf_at,
 }
 
 DESCRIPTIONS: dict[str, str] = {
@@ -200,6 +233,10 @@ DESCRIPTIONS: dict[str, str] = {
     "pendulum_gen": "Gym Pendulum best generalizer (App. E.1)",
     "ant_perf": "Brax Ant best performer (App. E.2)",
     "humanoid_perf": "Brax Humanoid best performer (App. E.2)",
+    "ant_perf_at": "Brax Ant best performer, our reading: min_i Q_i(s_t, ã_t) in the policy "
+                   "loss (not the printed equation)",
+    "humanoid_perf_at": "Brax Humanoid best performer, our reading: min_i Q_i(s_t, ã_t) in "
+                        "the policy loss (not the printed equation)",
 }
 
 

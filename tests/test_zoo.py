@@ -41,6 +41,9 @@ PAPER: dict[str, tuple[sympy.Basic, sympy.Basic]] = {
                       (r_t + gamma * (MinI(QTargf(s_t, an)) - lpn) - Q) ** 2
                       * (r_t + gamma * (MinI(QTargf(s_t, an)) - lpn))),
 }
+# Our readings, not the printed equations: the critic term of the policy loss at ã_t.
+PAPER["ant_perf_at"] = (lpn - MinI(Qf(s_t, at)), PAPER["ant_perf"][1])
+PAPER["humanoid_perf_at"] = (lpn - MinI(Qf(s_t, at)), PAPER["humanoid_perf"][1])
 
 
 def test_paper_equations_cover_the_zoo() -> None:
