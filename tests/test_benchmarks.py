@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 
+import pytest
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
@@ -38,6 +39,7 @@ def test_bench_evaluate_prints_both_times_and_ratio() -> None:
     assert "command: python benchmarks/bench_evaluate.py" in out.output
 
 
+@pytest.mark.slow
 def test_bench_alternatives_prints_each_comparison() -> None:
     # torch.compile's part is left out here: it compiles C++ for ~10 s and is not behaviour
     for part, pattern in (("squash", r"generic \d+\.\d us, fused \d+\.\d us"),
@@ -52,6 +54,7 @@ def test_bench_alternatives_prints_each_comparison() -> None:
         assert "command: python benchmarks/bench_alternatives.py" in out.output
 
 
+@pytest.mark.slow
 def test_bench_search_prints_every_part(tmp_path) -> None:
     common = ["--population", "4", "--seed", "1", "--evaluator",
               "metapg_gp.scoring.surrogate:slow_evaluate", "--out", str(tmp_path)]

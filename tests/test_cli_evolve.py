@@ -115,6 +115,7 @@ def test_bad_input_is_one_line(args: list[str], expected: str, quick_run: Path,
     assert len(lines) == 1 and lines[0].startswith("error: ") and expected in lines[0], r.stderr
 
 
+@pytest.mark.slow
 def test_process_backend_matches_serial(tmp_path: Path) -> None:
     common = ["--generations", "2", "--population", "6", "--seed", "5", "--quiet", *EVALUATOR]
     assert metapg("evolve", "--run-dir", tmp_path / "s", "--backend", "serial",
@@ -140,6 +141,7 @@ def _store_state(db: Path) -> tuple[int, dict[int, int]]:
     return (-1 if last is None else last), counts
 
 
+@pytest.mark.slow
 def test_sigkill_mid_generation_then_resume(tmp_path: Path) -> None:
     """A real ``metapg evolve`` subprocess (serial backend, slowed surrogate evaluator) is
     killed with SIGKILL while a generation is half evaluated; ``metapg resume`` loses no

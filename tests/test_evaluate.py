@@ -69,6 +69,7 @@ def test_training_that_blows_up_is_nonfinite() -> None:
     assert "non-finite" in r.error and r.objective("f_perf_adj") == failure_score(1.0)
 
 
+@pytest.mark.slow
 def test_timeout_and_hurdle_failures() -> None:
     slow = dataclasses.replace(TINY, train_episodes={"pendulum": 50}, cpu_s_per_seed_step=1e-5)
     r = evaluate("sac", "pendulum", [0], slow)
@@ -88,6 +89,7 @@ def test_user_errors_become_error_records() -> None:
     assert r.status is Status.ERROR and "unknown env" in r.error
 
 
+@pytest.mark.slow
 def test_same_seeds_same_scores() -> None:
     a = evaluate("sac", "pendulum", [3, 4], TINY)
     b = evaluate("sac", "pendulum", [3, 4], TINY)
@@ -96,6 +98,7 @@ def test_same_seeds_same_scores() -> None:
     assert len(a.extra["per_config"]["mass"]["values"]) == 12
 
 
+@pytest.mark.slow
 def test_cli_train_beats_a_random_policy() -> None:
     spec = get_budget("quick").spec("pendulum")  # the protocol `train --budget quick` uses
     rng = np.random.default_rng(0)

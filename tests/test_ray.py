@@ -68,6 +68,7 @@ def _always_die(task: EvalTask):
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_process_pool_resubmits_after_a_worker_dies(tmp_path: Path) -> None:
     from functools import partial
 

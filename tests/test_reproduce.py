@@ -137,6 +137,7 @@ def plugin_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str
             "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
 
 
+@pytest.mark.slow
 def test_reproduce_scores_end_to_end(tmp_path: Path, plugin_env: dict[str, str],
                                      monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "out"
@@ -160,6 +161,7 @@ def test_reproduce_scores_end_to_end(tmp_path: Path, plugin_env: dict[str, str],
     assert bad.exit_code == 2 and "need --tuning" in bad.stderr
 
 
+@pytest.mark.slow
 def test_killed_reproduction_resumes_without_rerunning_cells(
         tmp_path: Path, plugin_env: dict[str, str]) -> None:
     run = tmp_path / "run"

@@ -169,6 +169,7 @@ def _states(run_dir: Path) -> tuple[int, int, int]:
     return states.get("COMPLETE", 0), states.get("RUNNING", 0), evals
 
 
+@pytest.mark.slow
 def test_killed_tuning_resumes_with_its_trials_and_its_best_configuration(
         tmp_path: Path) -> None:
     """A real ``metapg tune`` subprocess (TPE, 2 trials per batch, slowed stand-in) is killed
@@ -254,6 +255,7 @@ def test_tune_bad_input_is_one_line(tmp_path: Path, argv: list[str], message: st
 
 
 # ---------------------------------------------------------------------------- real training
+@pytest.mark.slow
 def test_sb3_baselines_return_the_record_format_of_an_evolved_loss() -> None:
     from metapg_gp.scoring.evaluate import evaluate
 
@@ -275,6 +277,7 @@ def test_sb3_baselines_return_the_record_format_of_an_evolved_loss() -> None:
     assert records["sb3-sac"].fingerprint == "sb3-sac"
 
 
+@pytest.mark.slow
 def test_real_tiny_tuning_through_the_process_backend(tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get(
