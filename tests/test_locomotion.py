@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from metapg_gp.envs import ENV_SPECS, Protocol, get_env_spec, register_env
+from metapg_gp.envs import ENV_SPECS, Protocol, get_env, register_env
 from metapg_gp.envs.locomotion import (
     BRAX_HYPERPARAMS,
     LocomotionVectorEnv,
@@ -335,4 +335,4 @@ def test_tiny_lockstep_training_on_ant_through_evaluate(short_ant: object) -> No
     assert record.extra["env_steps"] == 80 and record.extra["hyperparams"]["envs_per_seed"] == 4
     assert set(record.extra["per_config"]) == {"mass", "friction", "torque", "combined"}
     assert len(record.extra["per_config"]["combined"]["values"]) == 27
-    assert get_env_spec("ant-short").episode_length == 40
+    assert get_env("ant-short").episode_length == 40
