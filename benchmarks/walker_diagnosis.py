@@ -14,7 +14,10 @@ run resumes arm by arm.
 - ``sb3-sac``: stable-baselines3's own SAC, learned entropy coefficient, the paper's table.
 - ``sb3-sac-rs1``: the same with reward scale 1 (SB3's and most SAC papers' setting).
 - ``sac``: the warm start (alpha = 1, reward scale 5) on the lockstep trainer.
-- ``walker_perf``: the zoo's loss, as printed in the paper (lockstep).
+- ``walker_perf``: the zoo's loss, as printed in the paper (lockstep). Since target critic
+  values are constants of the update (commit 2d9edd7) it trains as ``walker_perf_sg`` does
+  (same gradients, same fingerprint); the committed ``walker_perf.json`` was run before that,
+  with the gradient through ``Q_targ`` (commit 6110694).
 - ``walker_perf_sb3``: the same loss on the EvolvedSAC engine (engine agreement).
 - ``walker_perf_sg``: the printed loss with the bootstrapped target ``y`` of the policy loss
   behind a stop-gradient: the policy's gradient is then ``-grad Q(s_t, ã_t)`` only, not also
@@ -183,6 +186,38 @@ class Args:
     """deterministic evaluation episodes per seed of the final policy"""
     out: str = "runs/walker-diagnosis"
     """folder of the arms' JSON files (an arm whose file exists is skipped)"""
+    plot: bool = False
+    """only draw <out>/walker-diagnosis.png from the arms' files there"""
+
+
+def plot(out: Path) -> Path:
+    """Training curves of every arm in ``out`` and the gradient terms, as one figure."""
+    from metapg_gp.reports.plots import new_figure, save_figure
+
+    fig = new_figure(2)
+    curves, grads = fig.subplots(1, 2)
+    for path in sorted(out.glob("*.json")):
+        res = json.loads(path.read_text())
+        if res.get("gradient_terms"):
+            rows = res["gradient_terms"]
+            steps = [r["step"] for r in rows]
+            grads.plot(steps, [r["norm_now"] for r in rows], label="|g_now|")
+            grads.plot(steps, [r["norm_next"] for r in rows], label="|g_next|")
+            grads.plot(steps, [r["cosine"] for r in rows], label="cos(g_now, g_next)")
+        returns = [r for r in res.get("train_returns", []) if r]
+        if not returns:
+            continue
+        n = min(map(len, returns))
+        mean = np.mean([r[:n] for r in returns], axis=0)
+        name = "walker_perf_sg on EvolvedSAC" if res["arm"] == "gradients" else res["arm"]
+        curves.plot(np.arange(1, n + 1), mean, label=f"{name} ({len(returns)} seeds)")
+    curves.set(xlabel="training episode (1,000 steps)", ylabel="episode return (mean over seeds)",
+               title="RWRL Walker, training config")
+    curves.legend(fontsize=7)
+    grads.set(xlabel="environment step", title="printed policy loss: its two gradient terms")
+    grads.axhline(0.0, color="0.7", lw=0.8)
+    grads.legend(fontsize=7)
+    return save_figure(fig, out / "walker-diagnosis.png")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"command: {command('walker_diagnosis', a)}", flush=True)
+    if a.plot:
+        print(f"wrote {plot(out)}")
+        return 0
     for arm in a.arms:
         path = out / f"{arm}.json"
         if path.exists():
