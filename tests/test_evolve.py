@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import random
+from collections.abc import Sequence
 
 import pytest
 from deap import base, benchmarks, creator, tools
@@ -18,12 +19,11 @@ from metapg_gp.scoring.records import EvalResult, Status, failure_score, finite_
 from metapg_gp.scoring.surrogate import evaluate as surrogate
 from metapg_gp.search.config import SCHEDULES, SURROGATE_EVALUATOR, EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution, with_instability
+from metapg_gp.search.loop import NSGA2Loop
 from metapg_gp.search.nsga import (
     WORST_MINIMIZED,
     binary_tournament,
     deap_classes,
-    first_offspring,
-    next_generation,
     objective_values,
     rank_and_select,
 )
@@ -51,7 +51,8 @@ def log_rows(logbook: list[dict]) -> list[dict]:
 
 # ---------------------------------------------------------------------------- NSGA-II wiring
 def test_zdt1_hypervolume_with_our_selection() -> None:
-    """Same rank/crowding tournament + selNSGA2 path as evolution, on DEAP's ZDT1 test."""
+    """The loop the evolution runs (rank/crowding tournament + selNSGA2) on DEAP's ZDT1 test,
+    with DEAP's SBX crossover and polynomial mutation as its variation."""
     if not hasattr(creator, "ZDT1Fitness_metapg"):
         creator.create("ZDT1Fitness_metapg", base.Fitness, weights=(-1.0, -1.0))
         creator.create("ZDT1Individual_metapg", list, fitness=creator.ZDT1Fitness_metapg)
@@ -60,27 +61,24 @@ def test_zdt1_hypervolume_with_our_selection() -> None:
     random.seed(64)  # DEAP's SBX and polynomial mutation draw from the global module
     rng = random.Random(64)
 
-    def vary(parents: list) -> list:
-        children = [ind_cls(p) for p in parents]
-        for a, b in zip(children[::2], children[1::2]):
-            if rng.random() <= 0.9:
-                tools.cxSimulatedBinaryBounded(a, b, eta=20.0, low=lo, up=up)
-        for c in children:
-            tools.mutPolynomialBounded(c, eta=20.0, low=lo, up=up, indpb=1.0 / ndim)
-            c.fitness.values = benchmarks.zdt1(c)
-        return children
+    class Loop(NSGA2Loop):
+        def vary(self, parents: Sequence) -> list:
+            children = [ind_cls(p) for p in parents]
+            for a, b in zip(children[::2], children[1::2]):
+                if rng.random() <= 0.9:
+                    tools.cxSimulatedBinaryBounded(a, b, eta=20.0, low=lo, up=up)
+            for c in children:
+                tools.mutPolynomialBounded(c, eta=20.0, low=lo, up=up, indpb=1.0 / ndim)
+            return children
 
-    toolbox = base.Toolbox()
-    toolbox.register("select", rank_and_select)
-    toolbox.register("parents", binary_tournament, rng=rng)
-    toolbox.register("vary", vary)
+    def evaluate(individuals: Sequence) -> None:
+        for ind in individuals:
+            ind.fitness.values = benchmarks.zdt1(ind)
+
+    loop = Loop(mu=mu, evaluate=evaluate, mutate=ind_cls, rng=rng)
     pop = [ind_cls(rng.uniform(lo, up) for _ in range(ndim)) for _ in range(mu)]
-    for ind in pop:
-        ind.fitness.values = benchmarks.zdt1(ind)
-    off = first_offspring(toolbox, pop)
-    for _ in range(ngen):
-        pop, off = next_generation(toolbox, pop, off, mu)
-    final = rank_and_select(pop + off, mu)
+    result = loop.run(pop, generations=ngen)
+    final = rank_and_select(result.population + result.offspring, mu)
     assert hypervolume(final, [11.0, 11.0]) > 116
 
 

@@ -1,12 +1,13 @@
-"""Algorithm 1 of the paper (MetaPG overview) on DEAP's NSGA-II.
+"""Algorithm 1 of the paper (MetaPG overview): the loss search on the library's NSGA-II loop.
 
-``P_0`` = warm-start copies (SAC) padded with different random inactive nodes (App. B,
-"Warm-starting"); ``Q_t = Offspring(P_t)`` is a binary tournament on (rank, crowding) followed
-by mutation only (App. B, "Mutation"); ``P_t = RankAndSelect(P_{t-1} ∪ Q_{t-1})`` is
-``tools.selNSGA2`` (App. B, "Encoding multiple objectives"). Every graph passes the
-consistency check and the gradient fingerprint before anything trains, and a fingerprint cache
-keyed by (fingerprint, env, seeds, budget, evaluator) in the run store skips repeated work
-(Sec. 3.3, "Hashing"). The loop is short; checkpoints, exports and progress are callbacks.
+The generations are :class:`~metapg_gp.search.loop.NSGA2Loop`'s: ``P_0`` = warm-start copies
+(SAC) padded with different random inactive nodes (App. B, "Warm-starting");
+``Q_t = Offspring(P_t)`` is a binary tournament on (rank, crowding) followed by mutation only
+(App. B, "Mutation"); ``P_t = RankAndSelect(P_{t-1} ∪ Q_{t-1})`` is ``tools.selNSGA2`` (App. B,
+"Encoding multiple objectives"). What the loss search adds is its ``Eval``: every graph passes
+the consistency check and the gradient fingerprint before anything trains, and a fingerprint
+cache keyed by (fingerprint, env, seeds, budget, evaluator) in the run store skips repeated
+work (Sec. 3.3, "Hashing"); checkpoints, exports and progress are callbacks.
 """
 
 from __future__ import annotations
@@ -17,22 +18,24 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from deap import base, tools
+from deap import tools
 
 from metapg_gp.genome.graph import LossGraph
-from metapg_gp.genome.mutation import mutate
 from metapg_gp.scoring.fitness import instability
 from metapg_gp.scoring.records import EvalResult, Status, finite_scores
 from metapg_gp.search.backends import Backend, SerialBackend
 from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
+from metapg_gp.search.loop import (
+    NSGA2Loop,
+    as_individual,
+    graph_mutation,
+    warm_start_population,
+)
 from metapg_gp.search.nsga import (
-    binary_tournament,
     deap_classes,
-    first_offspring,
     hypervolume,
     make_statistics,
-    next_generation,
     objective_values,
     rank_and_select,
 )
@@ -144,6 +147,8 @@ class Evolution:
 
     A template method: :meth:`run` starts (:meth:`_initialize` or :meth:`_continue`), calls
     :meth:`step` until :meth:`done`, then :meth:`_wind_down`; another schedule overrides those.
+    The generations themselves are :attr:`loop`'s (:class:`~metapg_gp.search.loop.NSGA2Loop`,
+    whose ``Eval`` is :meth:`evaluate` and whose mutation is :meth:`_mutate`).
     :mod:`metapg_gp.search.schedule` holds the table of schedules and resumes or opens a
     stored run with its own.
 
@@ -161,28 +166,51 @@ class Evolution:
         self.backend = backend if backend is not None else SerialBackend()
         self.Individual = deap_classes([w for _, w in config.objectives])
         self.rng = random.Random(config.seed)
-        self.toolbox = base.Toolbox()
-        self.toolbox.register("map", self.backend.map)
-        self.toolbox.register("mutate", self._mutate)
-        self.toolbox.register("vary", lambda parents: [self.toolbox.mutate(p) for p in parents])
-        self.toolbox.register("select", rank_and_select)
-        self.toolbox.register("parents", binary_tournament, rng=self.rng)
+        self._mutant = graph_mutation(self.Individual, self.rng)
+        self.loop: NSGA2Loop[Any] = NSGA2Loop(
+            mu=config.population, evaluate=self.evaluate, mutate=self._mutate, rng=self.rng,
+            on_generation=[lambda _: self._end_generation()])
         self.evaluation = CachedEvaluation(config.eval_spec(), store=self.store,
-                                           map=self.toolbox.map, cache_from=config.cache_from)
+                                           map=self.backend.map, cache_from=config.cache_from)
         self.stats = make_statistics(config.objectives)
         self.logbook = tools.Logbook()
         self.logbook.header = [*LOG_COUNTS, *self.stats.fields]
         self.front = tools.ParetoFront(similar=lambda a, b: a.key == b.key)
         self.callbacks: list[Callback] = [StoreCheckpoint(), *callbacks]
-        self.generation = -1
-        self.population: list[Any] = []
-        self.offspring: list[Any] = []
         self.evaluations = 0
         self.reference: EvalResult | None = None
         self._counts = _Counts()
         self._clock = time.monotonic()
         self._stop = False
         self._known_digests: set[str] = set()
+
+    # --------------------------------------------------------------------- the loop's state
+    @property
+    def population(self) -> list[Any]:
+        """``P_t``."""
+        return self.loop.population
+
+    @population.setter
+    def population(self, individuals: list[Any]) -> None:
+        self.loop.population = individuals
+
+    @property
+    def offspring(self) -> list[Any]:
+        """``Q_t``."""
+        return self.loop.offspring
+
+    @offspring.setter
+    def offspring(self, individuals: list[Any]) -> None:
+        self.loop.offspring = individuals
+
+    @property
+    def generation(self) -> int:
+        """``t``: the last finished generation (-1 before generation 0)."""
+        return self.loop.generation
+
+    @generation.setter
+    def generation(self, t: int) -> None:
+        self.loop.generation = t
 
     @property
     def final_population(self) -> list[Any]:
@@ -228,45 +256,28 @@ class Evolution:
 
     def step(self) -> None:
         """One generation t >= 1: RankAndSelect, Offspring, Eval (Alg. 1 lines 5-8)."""
-        self.generation += 1
         self._known_digests = {key_fingerprint(ind.key) for ind in
                                self.population + self.offspring}
-        self.population, self.offspring = next_generation(
-            self.toolbox, self.population, self.offspring, self.config.population)
-        self.evaluate(self.offspring)
-        self._end_generation()
+        self.loop.step()
 
     def _initialize(self) -> None:
         """Generation 0: P_0 and its first offspring Q_0 (Alg. 1 lines 1-4)."""
-        self.generation = 0
-        self._warm_population()
-        self.offspring = first_offspring(self.toolbox, self.population)
-        self.evaluate(self.offspring)
-        self._end_generation()
+        self.loop.initialize(self._warm_population())
 
-    def _warm_population(self) -> None:
-        """P_0, evaluated: warm-start copies padded with random inactive nodes (App. B)."""
-        from metapg_gp.genome.graph import pad
+    def _warm_population(self) -> list[Any]:
+        """P_0, not yet evaluated: warm-start copies padded with random inactive nodes (App. B),
+        after the warm start itself is evaluated on S_train: the reference of the instability
+        scores (padding is inactive, so P_0 shares its fingerprint and gets it as a cache hit)."""
         from metapg_gp.zoo import get_loss
 
-        warm = get_loss(self.config.warm_start)
-        # the warm start on S_train first: the reference of the instability scores; padding is
-        # inactive, so P_0 shares its fingerprint and gets it as a cache hit
+        c = self.config
+        warm = get_loss(c.warm_start)
         self.reference = self.evaluation([warm], generation=0, count=False)[0].record
-        self.population = [self._individual(pad(warm, self.rng, self.config.max_size))
-                           for _ in range(self.config.population)]
-        self.evaluate(self.population)
+        return warm_start_population(warm, c.population, self.rng, self.Individual, c.max_size)
 
     # --------------------------------------------------------------------- pieces
     def _individual(self, graph: LossGraph) -> Any:
-        return self.Individual(graph.nodes, max_size=graph.max_size, language=graph.language,
-                               name=graph.name)
-
-    def _mutant(self, parent: Any) -> Any:
-        child = mutate(parent, self.rng)  # a consistent mutant, or the parent (App. B)
-        if child is parent or not isinstance(child, self.Individual):
-            child = self._individual(child)
-        return child
+        return as_individual(self.Individual, graph)
 
     def _mutate(self, parent: Any) -> Any:
         """One App. B mutant of ``parent``; with ``remutate`` tries, a mutant whose

@@ -75,7 +75,6 @@ def objective_values(record: EvalResult,
                  for _, w in objectives)
 
 
-
 def deap_classes(weights: Sequence[float], base_class: type = LossGraph) -> type:
     """The creator individual class for ``weights`` (created once, under unique names).
 
@@ -138,33 +137,6 @@ def binary_tournament(individuals: Sequence[Any], k: int, rng: random.Random) ->
         else:
             chosen.append(a if rng.random() < 0.5 else b)
     return chosen
-
-
-def first_offspring(toolbox: base.Toolbox, population: list[Any]) -> list[Any]:
-    """Q_0 = Offspring(P_0) (Alg. 1 line 3).
-
-    Args:
-        toolbox: Provides ``parents`` and ``vary`` (see :func:`next_generation`).
-        population: P_0 with valid fitness.
-    """
-    assign_rank_crowding(population)
-    return toolbox.vary(toolbox.parents(population, len(population)))
-
-
-def next_generation(toolbox: base.Toolbox, population: list[Any], offspring: list[Any],
-                    mu: int) -> tuple[list[Any], list[Any]]:
-    """Alg. 1 lines 5-7: R = P ∪ Q; P = RankAndSelect(R); Q = Offspring(P).
-
-    Args:
-        toolbox: Provides ``select`` (:func:`rank_and_select`), ``parents``
-            (:func:`binary_tournament`) and ``vary`` (parents -> children; mutation only in
-            MetaPG).
-        population: P_{t-1}.
-        offspring: Q_{t-1}, evaluated.
-        mu: Population size.
-    """
-    selected = toolbox.select(list(population) + list(offspring), mu)
-    return selected, toolbox.vary(toolbox.parents(selected, len(selected)))
 
 
 def make_statistics(objectives: Sequence[tuple[str, float]]) -> tools.Statistics:

@@ -79,8 +79,10 @@ class AsyncEvolution(Evolution):
                     >= c.max_evaluations))
 
     def _initialize(self) -> None:
-        """The padded warm-start population, ranked (the first generation's part of it)."""
-        self._warm_population()
+        """The padded warm-start population, evaluated and ranked (the first generation's
+        part of it)."""
+        self.population = self._warm_population()
+        self.evaluate(self.population)
         assign_rank_crowding(self.population)
 
     # --------------------------------------------------------------------- offspring
@@ -90,7 +92,7 @@ class AsyncEvolution(Evolution):
             self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
                 key_fingerprint(p.key) for _, p in self._inflight.values()}
             parent = binary_tournament(self.population, 1, self.rng)[0]
-            child = self.toolbox.mutate(parent)
+            child = self._mutate(parent)
             prepared = self.evaluation.prepare(child, generation=self.filling)
             if isinstance(prepared, Pending):
                 child.key = prepared.key
