@@ -77,9 +77,9 @@ def losses(args: Args) -> list[tuple[str, Any]]:
 
 
 def run(args: Args) -> dict[str, Any]:
-    from metapg_gp.reports.reproduce import default_seeds
     from metapg_gp.search.backends import make_backend
     from metapg_gp.search.cache import CachedEvaluation
+    from metapg_gp.search.cells import default_seeds
     from metapg_gp.search.store import RunStore
     from metapg_gp.search.tasks import DEFAULT_EVALUATOR, EvalSpec
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import typer
 
-from metapg_gp.cli import at_least, reproduce_app, user_errors
 from metapg_gp.cli.argv import command_line
+from metapg_gp.cli.base import at_least, reproduce_app, user_errors
 
 _BACKEND_HELP = "Where cells run: serial, process (local pool) or ray."
 
@@ -50,20 +50,23 @@ def scores_cmd(
 ) -> None:
     """The paper's comparison table for ENV: ours (mean, 95 % bootstrap interval over seeds)
     beside the paper's numbers, plus the perturbation and training figures."""
+    from metapg_gp.errors import ConfigError
     from metapg_gp.reports import reproduce as rp
+    from metapg_gp.reports.tables import markdown, write_table
     from metapg_gp.search.backends import make_backend
+    from metapg_gp.search.cells import Reproduction, baseline_rows, default_rows, default_seeds
 
     at_least(seeds, 1, "--seeds")
     at_least(workers, 1, "--workers")
     tuned = {}
     for d in tuning or ():
-        from metapg_gp.search.tune import chosen_configs, load
+        from metapg_gp.search.tuning.study import chosen_configs, load
 
         study = load(d).config
         if study.env != env:
-            raise rp.ConfigError(f"--tuning {d} tuned {study.loss} on {study.env}, not {env}")
+            raise ConfigError(f"--tuning {d} tuned {study.loss} on {study.env}, not {env}")
         tuned[study.loss] = chosen_configs(d)
-    all_rows = rp.default_rows(env, tuned) + rp.baseline_rows(
+    all_rows = default_rows(env, tuned) + baseline_rows(
         [b.strip() for b in (baselines or "").split(",") if b.strip()])
     chosen = all_rows
     if rows:
@@ -71,14 +74,14 @@ def scores_cmd(
         known = {r.key: r for r in all_rows}
         missing = [w for w in want if w not in known]
         if missing:
-            raise rp.ConfigError(f"unknown or unavailable rows {missing} for {env}; available: "
+            raise ConfigError(f"unknown or unavailable rows {missing} for {env}; available: "
                                  f"{', '.join(known)} (hpt-* need --tuning)")
         chosen = [known[w] for w in want]
     run = Path(run_dir or f"runs/reproduce-{env}")
     dest = Path(out) if out else run
     with make_backend(backend, workers=workers, address=address) as be, \
-            rp.Reproduction(run, env, rp.default_seeds(seeds), budget=budget,
-                            protocol=protocol, backend=be) as repro:
+            Reproduction(run, env, default_seeds(seeds), budget=budget, protocol=protocol,
+                         backend=be) as repro:
         typer.echo(f"{len(chosen)} rows on {env}, seeds {list(repro.seeds)}, budget {budget}, "
                    f"protocol {repro.protocol}; cells in {run}", err=True)
         outcomes = repro.run(chosen, on_item=progress_printer(env))
@@ -88,11 +91,10 @@ def scores_cmd(
              f"{budget}, protocol {repro.protocol}, kappa {repro.kappa:g}",
              *[f"{r.key}: {r.note}" for r in chosen if r.note]]
     notes.append(f"command: {command_line()}")
-    paths = rp.write_table(lines, dest, f"{env}-scores", f"{env}: ours against the paper",
-                           notes)
+    paths = write_table(lines, dest, f"{env}-scores", f"{env}: ours against the paper", notes)
     (dest / f"{env}-cells.json").write_text(rp.summary_json(table) + "\n")
     paths += rp.figures(table, dest, env)
-    typer.echo(rp.markdown(lines, f"{env}: ours against the paper", notes))
+    typer.echo(markdown(lines, f"{env}: ours against the paper", notes))
     for p in paths:
         typer.echo(f"wrote {p}", err=True)
 
@@ -111,29 +113,27 @@ def protocol_cmd(
 ) -> None:
     """Warm-start SAC under each episode-length protocol against the paper's warm-start row,
     with a do-nothing policy's scores: which protocol reproduces the paper."""
-    from metapg_gp.envs import get_env_spec
+    from metapg_gp.envs import get_env
     from metapg_gp.reports import reproduce as rp
-    from metapg_gp.scoring.budgets import get_budget
+    from metapg_gp.reports.paper import paper_row
+    from metapg_gp.reports.tables import markdown, write_table
     from metapg_gp.search.backends import make_backend
+    from metapg_gp.search.cells import WARM_START, Reproduction, default_seeds, protocol_study
 
     at_least(seeds, 1, "--seeds")
     at_least(workers, 1, "--workers")
-    spec = get_env_spec(env)
+    spec = get_env(env)
     names = [p.strip() for p in protocols.split(",")] if protocols else \
         [p.name for p in spec.protocols]
     for n in names:
-        get_env_spec(env, protocol=n)
+        get_env(env, protocol=n)
     run = Path(run_dir or f"runs/protocol-{env}")
     dest = Path(out) if out else run
-    row = rp.Row("sac", "Warm-start SAC", "sac")
     with make_backend(backend, workers=workers) as be, \
-            rp.Reproduction(run, env, rp.default_seeds(seeds), budget=budget,
-                            backend=be) as repro:
-        specs = [repro.spec(row, protocol=n) for n in names]
-        outcomes = repro.run([row] * len(names), on_item=progress_printer("sac"), specs=specs)
-    episodes = get_budget(budget).eval_episodes
-    lines = rp.protocol_lines(env, names, outcomes, repro.seeds, repro.kappa, episodes)
-    paper = rp.paper_row(env, "Warm-start SAC")
+            Reproduction(run, env, default_seeds(seeds), budget=budget, backend=be) as repro:
+        study = protocol_study(repro, names, on_item=progress_printer("sac"))
+    lines = rp.protocol_lines(env, study, repro.kappa)
+    paper = paper_row(env, "Warm-start SAC")
     notes = [f"warm-start SAC, seeds {list(repro.seeds)}, budget {budget}, kappa "
              f"{repro.kappa:g}; ours as mean [95 % bootstrap interval]",
              f"paper (tab:comparison_{env}, Warm-start SAC): f_perf {paper.f_perf}, f_gen "
@@ -141,10 +141,10 @@ def protocol_cmd(
              "distance to paper: Euclidean distance of (f_perf, f_gen) to the paper's",
              "do-nothing: a policy that always acts 0, same seeds and episodes"]
     notes.append(f"command: {command_line()}")
-    paths = rp.write_table(lines, dest, f"{env}-protocol", f"{env}: which protocol reproduces "
-                           "the paper's warm start", notes)
-    (dest / f"{env}-protocol-cells.json").write_text(
-        rp.summary_json(rp.cells([row] * len(names), outcomes, env, repro.kappa)) + "\n")
-    typer.echo(rp.markdown(lines, f"{env}: which protocol reproduces the paper", notes))
+    paths = write_table(lines, dest, f"{env}-protocol", f"{env}: which protocol reproduces "
+                        "the paper's warm start", notes)
+    table = rp.cells([WARM_START] * len(study), [c.outcome for c in study], env, repro.kappa)
+    (dest / f"{env}-protocol-cells.json").write_text(rp.summary_json(table) + "\n")
+    typer.echo(markdown(lines, f"{env}: which protocol reproduces the paper", notes))
     for p in paths:
         typer.echo(f"wrote {p}", err=True)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import typer
 
-from metapg_gp.cli import at_least, reproduce_app, user_errors
 from metapg_gp.cli.argv import command_line
+from metapg_gp.cli.base import at_least, reproduce_app, user_errors
 
 
 @reproduce_app.command("transfer")
@@ -35,7 +35,9 @@ def transfer_cmd(
     from metapg_gp.cli.reproduce import progress_printer
     from metapg_gp.reports import reproduce as rp
     from metapg_gp.reports import transfer as tr
+    from metapg_gp.reports.tables import markdown, write_table
     from metapg_gp.search.backends import make_backend
+    from metapg_gp.search.cells import Reproduction, default_seeds
 
     at_least(seeds, 1, "--seeds")
     at_least(workers, 1, "--workers")
@@ -44,8 +46,8 @@ def transfer_cmd(
     run = Path(run_dir or f"runs/transfer-{env}")
     dest = Path(out) if out else run
     with make_backend(backend, workers=workers, address=address) as be, \
-            rp.Reproduction(run, env, rp.default_seeds(seeds), budget=budget,
-                            protocol=protocol, backend=be) as repro:
+            Reproduction(run, env, default_seeds(seeds), budget=budget, protocol=protocol,
+                         backend=be) as repro:
         typer.echo(f"transfer to {env}: {ready} of {len(planned)} lines tuned (tunings under "
                    f"{tuning_root}), seeds {list(repro.seeds)}, budget {budget}, protocol "
                    f"{repro.protocol}; cells in {run}", err=True)
@@ -53,13 +55,14 @@ def transfer_cmd(
             if p.missing is not None and p.choice == "hpt-perf":
                 typer.echo(f"  {p.candidate.loss}: {p.missing}; {tr.tune_command(p, env)}",
                            err=True)
-        table = tr.transfer_cells(planned, repro, on_item=progress_printer(env))
+        outcomes = repro.run(tr.ready_rows(planned), on_item=progress_printer(env))
+        table = tr.transfer_cells(planned, outcomes, repro)
         notes = tr.transfer_notes(env, planned, repro)
     lines = tr.transfer_lines(planned, table)
     title = f"{env}: transfer, ours against the paper (tab:benchmark_{env})"
-    paths = rp.write_table(lines, dest, f"{env}-transfer", title,
-                           [*notes, f"command: {command_line()}"])
+    paths = write_table(lines, dest, f"{env}-transfer", title,
+                        [*notes, f"command: {command_line()}"])
     (dest / f"{env}-transfer-cells.json").write_text(rp.summary_json(table) + "\n")
-    typer.echo(rp.markdown(lines, title, notes))
+    typer.echo(markdown(lines, title, notes))
     for path in [*paths, dest / f"{env}-transfer-cells.json"]:
         typer.echo(f"wrote {path}", err=True)

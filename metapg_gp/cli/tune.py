@@ -11,8 +11,8 @@ from typing import Any
 
 import typer
 
-from metapg_gp.cli import app, at_least, fail, user_errors
 from metapg_gp.cli.argv import command_line
+from metapg_gp.cli.base import app, at_least, fail, user_errors
 
 _FMT_PARAMS = {"learning_rate": "{:.0e}", "gamma": "{:g}", "tau": "{:g}", "reward_scale": "{:g}"}
 

@@ -1,10 +1,14 @@
-"""The run as a terminal table (PySR's equations table): one row per front member with its
-scores in each phase, the change against the SAC warm start, the instability against SAC and
-the simplified formulas; a header line with the run's counts and rates."""
+"""Tables a user reads. The run as a terminal table (PySR's equations table): one row per front
+member with its scores in each phase, the change against the SAC warm start, the instability
+against SAC and the simplified formulas; a header line with the run's counts and rates. And
+the tables of ``metapg reproduce`` and ``metapg tune`` (lines of named columns) as Markdown
+and CSV files."""
 
 from __future__ import annotations
 
+import csv
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -93,3 +97,27 @@ def table(view: RunView) -> str:
     return "\n".join(lines)
 
 
+def _columns(lines: Sequence[Mapping[str, str]]) -> list[str]:
+    """Every key of the lines, in the order first met."""
+    return list(dict.fromkeys(k for ln in lines for k in ln))
+
+
+def markdown(lines: Sequence[Mapping[str, str]], title: str, notes: Sequence[str] = ()) -> str:
+    """Table lines as Markdown under a ``###`` title, the notes as a list below."""
+    cols = _columns(lines)
+    head = "| " + " | ".join(cols) + " |"
+    sep = "|" + "|".join("---" for _ in cols) + "|"
+    body = ["| " + " | ".join(ln.get(c, "") for c in cols) + " |" for ln in lines]
+    return "\n".join([f"### {title}", "", head, sep, *body, "", *[f"- {n}" for n in notes]])
+
+
+def write_table(lines: Sequence[Mapping[str, str]], out: Path, stem: str, title: str,
+                notes: Sequence[str] = ()) -> list[Path]:
+    """``stem.csv`` and ``stem.md`` (:func:`markdown`) in ``out`` (created if needed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / f"{stem}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_columns(lines))
+        w.writeheader()
+        w.writerows(lines)
+    (out / f"{stem}.md").write_text(markdown(lines, title, notes) + "\n")
+    return [out / f"{stem}.csv", out / f"{stem}.md"]

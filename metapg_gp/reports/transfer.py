@@ -9,12 +9,13 @@ on the meta-validation seeds under its two tuned configurations, HPT Perf and HP
 (``reports/data/reported_transfer.csv``).
 
 Each loss's tuning is found by name under a root: ``ROOT/<loss>-<env>``
-(:func:`metapg_gp.search.tune.run_dir_name`; ``runs/tune`` by default, where ``metapg tune``
-writes). A row whose tuning is missing, is of something else, or has no successful trial
-yet is shown as "not tuned yet" rather than failing the table. The cells are records in a
-run store (phase ``reproduce``, as ``metapg reproduce scores``), so an interrupted transfer
-reproduction resumes without re-training a finished cell; the table has the same format as
-``metapg reproduce scores``.
+(:func:`metapg_gp.search.tuning.config.run_dir_name`; ``runs/tune`` by default, where
+``metapg tune`` writes). A row whose tuning is missing, is of something else, or has no
+successful trial yet is shown as "not tuned yet" rather than failing the table. The tuned
+rows (:func:`ready_rows`) are cells of a :class:`~metapg_gp.search.cells.Reproduction` (phase
+``reproduce``, as ``metapg reproduce scores``), so an interrupted transfer reproduction
+resumes without re-training a finished cell; the table has the same format as ``metapg
+reproduce scores``.
 
 The paper's grey row (the loss evolved on ENV itself, tuned on ENV) is not a transfer and
 is left to ``metapg reproduce scores``; its numbers are quoted in the table's notes.
@@ -22,17 +23,21 @@ is left to ``metapg reproduce scores``; its numbers are quoted in the table's no
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from metapg_gp.errors import ConfigError
 from metapg_gp.reports.paper import Reported, ReportedTransfer, reported_transfer
-from metapg_gp.reports.reproduce import Cell, Reproduction, Row, score_cell, table_rows
+from metapg_gp.reports.reproduce import Cell, score_cell, table_rows
 from metapg_gp.scoring.records import EvalResult, Status
+from metapg_gp.search.cache import Outcome
+from metapg_gp.search.cells import Reproduction, Row
 from metapg_gp.search.store import StoreError
-from metapg_gp.search.tune import CHOICES, load, run_dir_name
+from metapg_gp.search.tuning.config import run_dir_name
+from metapg_gp.search.tuning.results import CHOICES
+from metapg_gp.search.tuning.study import load
 
 TRANSFER_ENVS = ("cartpole", "walker", "pendulum")  # the paper's order of rows
 BASELINE = "sb3-sac"
@@ -153,25 +158,29 @@ def tune_command(p: Planned, env: str) -> str:
     return f"metapg tune {p.candidate.loss} --env {env} --run-dir {p.tuning_dir}"
 
 
-def transfer_cells(planned: Sequence[Planned], repro: Reproduction,
-                   on_item: Callable[[Any], None] | None = None) -> list[Cell]:
-    """Score the tuned lines (one batch through the reproduction's backend; finished cells
-    come from its run store); lines not tuned yet get a placeholder cell.
+def ready_rows(planned: Sequence[Planned]) -> list[Row]:
+    """The rows of the tuned lines: the cells to run (:meth:`Reproduction.run`)."""
+    return [p.row for p in planned if p.missing is None]
+
+
+def transfer_cells(planned: Sequence[Planned], outcomes: Sequence[Outcome],
+                   repro: Reproduction) -> list[Cell]:
+    """The table cells: the tuned lines scored from their outcomes, the lines not tuned yet
+    as placeholder cells.
 
     Args:
         planned: The lines (:func:`plan`).
-        repro: The reproduction on the transfer env (seeds, budget, protocol, store).
-        on_item: Called with each outcome as it is known.
+        outcomes: The outcomes of :func:`ready_rows`, in order.
+        repro: The reproduction on the transfer env (its env and kappa).
     """
-    ready = [p for p in planned if p.missing is None]
-    outcomes = iter(repro.run([p.row for p in ready], on_item=on_item) if ready else [])
+    ready = iter(outcomes)
     out = []
     for p in planned:
         if p.missing is not None:
             rec = EvalResult.failure(Status.ERROR, p.missing, env=repro.env)
             out.append(Cell(p.row, rec, p.paper))
         else:
-            out.append(score_cell(p.row, next(outcomes).record, p.paper, repro.kappa))
+            out.append(score_cell(p.row, next(ready).record, p.paper, repro.kappa))
     return out
 
 
