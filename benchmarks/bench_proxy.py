@@ -59,8 +59,8 @@ class Args:
 def losses(args: Args) -> list[tuple[str, Any]]:
     """The zoo and ``args.mutants`` distinct valid mutants of the padded warm start."""
     from metapg_gp.genome.fingerprint import fingerprint
-    from metapg_gp.genome.graph import pad
     from metapg_gp.genome.mutation import mutate
+    from metapg_gp.genome.sampling import pad
     from metapg_gp.zoo import ZOO, sac
 
     out = [(name, ZOO[name]()) for name in ZOO]

@@ -191,8 +191,9 @@ def bench_ray(args: Args) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- methods
 def _method_classes() -> dict[str, type]:
-    from metapg_gp.genome.graph import pad
+    from metapg_gp.genome.sampling import pad
     from metapg_gp.search.evolve import Evolution
+    from metapg_gp.search.loop import as_individual
     from metapg_gp.zoo import get_loss
 
     class RandomSearch(Evolution):
@@ -201,8 +202,8 @@ def _method_classes() -> dict[str, type]:
         def step(self) -> None:
             self.generation += 1
             warm = get_loss(self.config.warm_start)
-            self.offspring = [self._mutate(self._individual(pad(warm, self.rng,
-                                                                self.config.max_size)))
+            self.offspring = [self._mutate(as_individual(self.Individual,
+                                                         pad(warm, self.rng, self.config.max_size)))
                               for _ in range(self.config.population)]
             self.evaluate(self.offspring)
             self._end_generation()

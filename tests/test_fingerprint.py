@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from metapg_gp.genome.fingerprint import fingerprint
-from metapg_gp.genome.graph import LossGraph, Node, pad
+from metapg_gp.genome.graph import LossGraph, Node
+from metapg_gp.genome.sampling import pad
 from metapg_gp.zoo import ZOO, GraphBuilder, LossTerms, sac
 
 

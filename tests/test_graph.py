@@ -13,12 +13,13 @@ from hypothesis import strategies as st
 
 from metapg_gp.genome.compile import compile_graph
 from metapg_gp.genome.fingerprint import fingerprint
-from metapg_gp.genome.graph import GraphError, LossGraph, Node, pad, random_graph
+from metapg_gp.genome.graph import GraphError, LossGraph, Node
 from metapg_gp.genome.mutation import (
     mutate,
     mutate_with_plan,
     sample_plan,
 )
+from metapg_gp.genome.sampling import pad, random_graph
 from metapg_gp.genome.trees import canonical, from_trees, to_trees
 from metapg_gp.language.kinds import DUMMY_SIZES, concrete
 from metapg_gp.language.nets import LossInputs, MLPNetworks

@@ -9,8 +9,8 @@ import sqlite3
 
 import pytest
 
-from metapg_gp.genome.graph import pad
 from metapg_gp.genome.mutation import mutate
+from metapg_gp.genome.sampling import pad
 from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.backends import SerialBackend
 from metapg_gp.search.cache import CachedEvaluation

@@ -4,12 +4,13 @@ Input nodes come first in the language's fixed order, then operation nodes whose
 point only at earlier nodes, then the output nodes (``policy_loss``, ``critic_loss``). The size
 is bounded (60 for RWRL/Gym, 80 for Brax; paper Sec. 3.1). Only nodes reachable from an output
 are active; shapes are propagated node by node (paper Sec. 3.3 "Operation consistency").
+This module holds the graph, its checks and its JSON form; random valid nodes and graphs
+(mutation's draws, padding) are in :mod:`metapg_gp.genome.sampling`.
 """
 
 from __future__ import annotations
 
 import json
-import random
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -18,7 +19,7 @@ from typing import Any
 
 from metapg_gp.errors import MetaPGError
 from metapg_gp.language.kinds import Shape, ShapeError, Tensor, format_shape
-from metapg_gp.language.primitive_set import OpSpec, TypedPrimitiveSet
+from metapg_gp.language.primitive_set import TypedPrimitiveSet
 from metapg_gp.language.registry import get_language
 
 FORMAT = "metapg-graph/1"
@@ -314,105 +315,3 @@ def infer_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet
                          f": {exc}")
             shapes.append(None)
     return shapes, errors
-
-
-# --------------------------------------------------------------------- random nodes and graphs
-def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
-                language: str = "actor_critic", consistent: bool = True,
-                out_kind: type | None = None, tries: int = 50) -> Node:
-    """A random operation node whose arguments point into ``prefix`` with valid kinds.
-
-    With ``consistent``, arguments are drawn among shape-consistent nodes and the op's shape
-    rule must accept them (up to ``tries`` draws, then a safe fallback). ``out_kind`` limits
-    the ops to those producing that kind (node mutation keeps a node's kind, so every node
-    pointing at it stays type-valid).
-    """
-    nodes = list(prefix.nodes if isinstance(prefix, LossGraph) else prefix)
-    pset = get_language(language)
-    info = _PrefixInfo(nodes, pset)
-    ops = [op for op in pset.ops.values() if out_kind is None or op.out_kind is out_kind]
-    for _ in range(tries):
-        spec = rng.choice(ops)
-        args = []
-        for k in spec.in_kinds:
-            pool = info.by_kind(k, consistent)
-            if not pool:
-                break
-            args.append(rng.choice(pool))
-        else:
-            if not consistent:
-                return Node(spec.name, tuple(args))
-            try:
-                spec.shape(*(info.shapes[a] for a in args))
-            except ShapeError:
-                continue
-            return Node(spec.name, tuple(args))
-    return _fallback_node(ops, info, rng)
-
-
-def _fallback_node(ops: Sequence[OpSpec], info: _PrefixInfo, rng: random.Random) -> Node:
-    """A consistent node when random draws found none: the first op (declaration order) that
-    a same-shape unary use, or the first consistent arguments, make valid."""
-    for spec in ops:
-        pools = [info.by_kind(k, True) for k in spec.in_kinds]
-        if not all(pools):
-            continue
-        if spec.arity == 1 and spec.in_kinds[0] is spec.out_kind:
-            arg = rng.choice(pools[0])
-            try:
-                spec.shape(info.shapes[arg])
-                return Node(spec.name, (arg,))
-            except ShapeError:
-                pass
-        args = tuple(p[0] for p in pools)
-        try:
-            spec.shape(*(info.shapes[a] for a in args))
-            return Node(spec.name, args)
-        except ShapeError:
-            continue
-    raise GraphError("the language has no operation that fits here")
-
-
-class _PrefixInfo:
-    """Kinds and shapes of a node prefix, for drawing type- and shape-valid arguments."""
-
-    def __init__(self, nodes: Sequence[Node], pset: TypedPrimitiveSet) -> None:
-        self.kinds = [pset.inputs[n.op].kind if n.op in pset.inputs else pset.ops[n.op].out_kind
-                      for n in nodes]
-        self.shapes, errors = infer_shapes(nodes, pset)
-        self.ok = [i not in errors for i in range(len(nodes))]
-
-    def by_kind(self, kind: type, consistent: bool) -> list[int]:
-        return [i for i, k in enumerate(self.kinds) if k is kind and (self.ok[i] or not consistent)]
-
-
-def random_graph(rng: random.Random, *, size: int = DEFAULT_MAX_SIZE,
-                 language: str = "actor_critic", consistent: bool = True) -> LossGraph:
-    """A random graph of exactly ``size`` nodes; outputs point at random tensor nodes."""
-    pset = get_language(language)
-    nodes = [Node(n) for n in pset.input_names]
-    for _ in range(size - len(nodes) - len(pset.outputs)):
-        nodes.append(random_node(nodes, rng, language=language, consistent=consistent))
-    info = _PrefixInfo(nodes, pset)
-    pool = info.by_kind(Tensor, consistent)
-    for out in pset.output_names:
-        nodes.append(Node(out, (rng.choice(pool),)))
-    return LossGraph(nodes, max_size=size, language=language)
-
-
-def pad(graph: LossGraph, rng: random.Random, size: int | None = None) -> LossGraph:
-    """Insert random consistent inactive operation nodes at random places up to ``size``.
-
-    Active nodes and the losses are unchanged; the padding gives mutation neutral drift
-    (paper App. B, "Warm-starting").
-    """
-    size = graph.max_size if size is None else size
-    nodes = list(graph.nodes)
-    n_out = len(graph.pset.outputs)
-    while len(nodes) < size:
-        p = rng.randint(graph.n_inputs, len(nodes) - n_out)
-        new = random_node(nodes[:p], rng, language=graph.language)
-        shifted = [Node(nd.op, tuple(a + (a >= p) for a in nd.args)) for nd in nodes[p:]]
-        nodes = nodes[:p] + [new] + shifted
-    return LossGraph(nodes, max_size=max(size, graph.max_size), language=graph.language,
-                     name=graph.name)

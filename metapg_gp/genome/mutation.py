@@ -12,7 +12,8 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from metapg_gp.genome.graph import LossGraph, Node, random_node
+from metapg_gp.genome.graph import LossGraph, Node
+from metapg_gp.genome.sampling import random_node
 
 NODE_MUTATION_PROB = 0.5
 NODE_COUNTS = (1, 2, 4, 8, 16)

@@ -32,8 +32,9 @@ from typing import Any, Generic, Protocol, TypeVar
 
 from deap import base, tools
 
-from metapg_gp.genome.graph import LossGraph, pad, random_graph
+from metapg_gp.genome.graph import LossGraph
 from metapg_gp.genome.mutation import mutate
+from metapg_gp.genome.sampling import pad, random_graph
 from metapg_gp.search.nsga import assign_rank_crowding, binary_tournament, rank_and_select
 
 
