@@ -1,9 +1,11 @@
-"""Reproducing the paper: the shipped numbers are the paper's,
-bootstrap intervals, the reproduce command end to end with a killed run resumed, and the
-entropy / gradient-norm log of both engines."""
+"""Reproducing the paper: the shipped numbers are the paper's, the tables' statistics and
+seed-paired verdicts on synthetic cells (holds, reversed, unresolved), tables rebuilt from a
+cells file without training, the reproduce command end to end with a killed run resumed, and
+the entropy / gradient-norm log of both engines."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -13,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from stable_baselines3.common.logger import configure
@@ -20,8 +23,12 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
+from metapg_gp.reports import reproduce as rp
 from metapg_gp.reports.paper import reported_scores, reported_transfer
-from metapg_gp.reports.reproduce import bootstrap
+from metapg_gp.scoring import stats
+from metapg_gp.scoring.records import EvalResult
+from metapg_gp.search.cells import default_rows
+from metapg_gp.status import Status
 
 runner = CliRunner()
 
@@ -112,13 +119,102 @@ def test_shipped_transfer_numbers_equal_the_papers_tables() -> None:
     assert shipped == [(e, a, *map(float, xs)) for e, a, *xs in _rows(PAPER_TRANSFER)]
 
 
-def test_bootstrap_interval() -> None:
-    for seeds, kappa in (([0.7, 0.7, 0.7], None), ([0.7] * 4, 1.0)):
-        value, lo, hi = bootstrap(seeds, kappa=kappa)  # identical seeds: a point
-        assert lo == hi and value == pytest.approx(0.7, abs=1e-12) == lo
-    value, lo, hi = bootstrap([0.1, 0.5, 0.9, 0.3])
-    assert lo < value < hi and value == pytest.approx(0.45)
-    assert bootstrap([0.1, 0.5, 0.9, 0.3]) == (value, lo, hi)  # a fixed generator
+SAC_PERF, SAC_GEN = [0.80, 0.85, 0.90], [0.40, 0.45, 0.50]
+
+
+def _record(env: str, f_perf: list[float], f_gen: list[float], seeds: list[int] | None = None
+            ) -> EvalResult:
+    scores = {}
+    for m, xs in (("f_perf", f_perf), ("f_gen", f_gen)):
+        scores[m], scores[f"{m}_adj"] = float(np.mean(xs)), float(np.mean(xs) - np.std(xs))
+    return EvalResult(fingerprint="x", status=Status.OK, scores=scores,
+                      per_seed={"f_perf": f_perf, "f_gen": f_gen},
+                      seeds=seeds or [1000, 1001, 1002], env=env, budget="paper",
+                      extra={"cpu_s": 1.0, "per_config": {}}, protocol="train200-eval2000")
+
+
+def _table(gen_delta: list[float]) -> list[rp.Cell]:
+    """Synthetic pendulum cells: the performer is above SAC on every seed, the generalizer
+    differs from SAC by ``gen_delta`` per seed."""
+    rows = {r.key: r for r in default_rows("pendulum")}
+    perf = [x + d for x, d in zip(SAC_PERF, (0.04, 0.06, 0.08))]
+    gen = [x + d for x, d in zip(SAC_GEN, gen_delta)]
+    return rp.cells([rows["sac"], rows["perf"], rows["gen"]],
+                    [_record("pendulum", SAC_PERF, SAC_GEN), _record("pendulum", perf, SAC_GEN),
+                     _record("pendulum", SAC_PERF, gen)], "pendulum", 1.0)
+
+
+def test_table_gives_t_intervals_std_adjusted_and_paired_verdicts() -> None:
+    lines = {ln["row"]: ln for ln in rp.table_rows(_table([0.05, -0.04, 0.01]))}
+    sac, perf, gen = lines["sac"], lines["perf"], lines["gen"]
+    half = 4.302653 * 0.05 / 3 ** 0.5  # t_2 * s / sqrt(n), s the sample std
+    assert sac["f_perf ours"] == f"0.850 [{0.85 - half:.3f}, {0.85 + half:.3f}]"
+    assert sac["f_perf std"] == f"{np.std(SAC_PERF):.3f}"  # ddof = 0
+    assert sac["f_perf_adj ours"] == f"{0.85 - np.std(SAC_PERF):.3f}" and sac["n"] == "3"
+    assert sac["f_perf paper"] == "0.879" and sac["verdict"] == ""
+    assert sac["Δf_perf vs SAC (paired)"] == "—"
+    # the performer: above SAC on every seed, a paired interval above 0
+    assert perf["Δf_perf vs SAC (paired)"] == "+0.060 [+0.010, +0.110]"
+    assert perf["P(f_perf > SAC)"] == f"{7 / 9:.3f}" and perf["verdict"] == "holds"
+    assert perf["paper's direction"].startswith("above SAC on f_perf_adj (0.877 vs 0.857)")
+    # the generalizer: above SAC in the point estimate, but its paired interval holds 0
+    assert float(gen["f_gen ours"].split()[0]) > float(sac["f_gen ours"].split()[0])
+    assert gen["verdict"] == "unresolved at n = 3"
+    gen_seeds = [x + d for x, d in zip(SAC_GEN, (0.05, -0.04, 0.01))]
+    assert gen["f_gen IQM"] == f"{stats.iqm(gen_seeds):.3f}"
+
+
+def test_verdict_reversed_and_paper_below() -> None:
+    lines = {ln["row"]: ln for ln in rp.table_rows(_table([-0.03, -0.04, -0.05]))}
+    assert lines["gen"]["verdict"] == "reversed"
+    rows = {r.key: r for r in default_rows("humanoid")}  # the paper: below SAC on humanoid
+    table = rp.cells([rows["sac"], rows["humanoid_perf"]],
+                     [_record("humanoid", SAC_PERF, SAC_GEN),
+                      _record("humanoid", [x - 0.1 for x in SAC_PERF], SAC_GEN)],
+                     "humanoid", 1.0)
+    line = rp.table_rows(table)[1]
+    assert line["paper's direction"].startswith("below SAC") and line["verdict"] == "holds"
+
+
+def test_rows_on_other_seeds_are_not_paired() -> None:
+    table = _table([0.1, 0.1, 0.1])
+    table[2].record.seeds = [2000, 2001, 2002]
+    line = rp.table_rows(table)[2]
+    assert line["Δf_gen vs SAC (paired)"] == "—" and line["verdict"] == "—"
+
+
+def test_table_from_cells_file_trains_nothing(tmp_path: Path) -> None:
+    table = _table([0.05, -0.04, 0.01])
+    path = tmp_path / "pendulum-cells.json"
+    path.write_text(rp.summary_json(table) + "\n")
+    env, rows, records = rp.load_cells(path)
+    assert env == "pendulum" and [r.key for r in rows] == ["sac", "perf", "gen"]
+    again = rp.cells(rows, records, env, 1.0)
+    assert rp.summary_json(again) == rp.summary_json(table)
+    assert rp.table_rows(again) == rp.table_rows(table)
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["reproduce", "scores", "--from-cells", str(path), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    md = (out / "pendulum-scores.md").read_text()
+    assert "| verdict |" in md and "unresolved at n = 3 |" in md and "| holds |" in md
+    assert "ddof = 0" in md and "t_2 = 4.30" in md and "same env seeds" in md
+    with open(out / "pendulum-scores.csv", newline="") as f:
+        assert [ln["verdict"] for ln in csv.DictReader(f)] == ["", "holds",
+                                                               "unresolved at n = 3"]
+    bad = runner.invoke(app, ["reproduce", "scores", "--from-cells", str(path), "--env",
+                              "cartpole"])
+    assert bad.exit_code == 2 and "holds cells of pendulum" in bad.output
+
+
+def test_tuned_rows_come_back_from_their_cells(tmp_path: Path) -> None:
+    hp = {"learning_rate": 0.001}
+    rows = [r for r in default_rows("pendulum", {"sac": {"hpt-gen": hp},
+                                                 "sb3-sac": {"hpt-perf": hp}})
+            if "hpt" in r.key]
+    table = rp.cells(rows, [_record("pendulum", SAC_PERF, SAC_GEN)] * 2, "pendulum", 1.0)
+    path = tmp_path / "cells.json"
+    path.write_text(rp.summary_json(table))
+    assert rp.load_cells(path)[1] == rows
 
 
 PLUGIN = """
@@ -150,7 +246,7 @@ def test_reproduce_scores_end_to_end(tmp_path: Path, plugin_env: dict[str, str],
     md = (out / "pendulum-scores.md").read_text()
     assert f"- command: metapg {' '.join(argv)}" in md  # the table names its command
     assert "f_perf paper" in md and "f_perf ours" in md and "paper's direction" in md
-    assert "| sac | Warm-start SAC | ok | 0.879 |" in md
+    assert "| sac | Warm-start SAC | ok | 2 | 0.879 |" in md and "| verdict |" in md
     assert "| gen | Pareto 8: Best generalizer |" in md
     cells = json.loads((out / "pendulum-cells.json").read_text())
     assert [c["row"] for c in cells] == ["sac", "gen"] and cells[0]["seeds"] == [1000, 1001]

@@ -74,3 +74,19 @@ def test_rliable_definitions() -> None:
     assert stats.probability_of_improvement([2, 3], [1, 1]) == 1.0
     assert stats.probability_of_improvement([1, 1], [1, 1]) == 0.5
     assert stats.probability_of_improvement([0, 2], [1, 1]) == 0.5
+
+
+def test_negated_interval_reads_the_difference_the_other_way() -> None:
+    iv = stats.paired_difference([0.3, 0.4, 0.5], [0.1, 0.1, 0.2])
+    assert stats.verdict(iv) == "holds" and stats.verdict(iv.negated()) == "reversed"
+    assert (iv.negated().low, iv.negated().high) == (-iv.high, -iv.low)
+
+
+def test_aggregates_equal_rliables_where_it_installs() -> None:
+    metrics = pytest.importorskip("rliable.metrics")
+    rng = np.random.default_rng(3)
+    for n, m in ((3, 3), (4, 10), (10, 7)):
+        x, y = rng.normal(0.6, 0.1, n), rng.normal(0.55, 0.1, m)
+        assert stats.iqm(x) == pytest.approx(metrics.aggregate_iqm(x[:, None]))
+        assert stats.probability_of_improvement(x, y) == pytest.approx(
+            metrics.probability_of_improvement(x[:, None], y[:, None]))

@@ -30,7 +30,7 @@ from typing import Any
 
 from metapg_gp.errors import ConfigError
 from metapg_gp.reports.paper import Reported, ReportedTransfer, reported_transfer
-from metapg_gp.reports.reproduce import Cell, score_cell, table_rows
+from metapg_gp.reports.reproduce import Cell, score_cell, table_notes, table_rows
 from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.cache import Outcome
 from metapg_gp.search.cells import Reproduction, Row
@@ -196,9 +196,9 @@ def transfer_lines(planned: Sequence[Planned], table: Sequence[Cell]) -> list[di
 
 def transfer_notes(env: str, planned: Sequence[Planned], repro: Reproduction) -> list[str]:
     """What the table shows, the tunings it used and the paper's own-env row."""
-    notes = [f"ours: mean [95 % bootstrap interval] over the meta-validation seeds "
-             f"{list(repro.seeds)}; budget {repro.budget}, protocol {repro.protocol}, kappa "
-             f"{repro.kappa:g}",
+    notes = [*table_notes(repro.seeds, repro.kappa)[:1],
+             f"budget {repro.budget}, protocol {repro.protocol}; no warm-start SAC row, so no "
+             "paired comparisons or verdicts",
              f"paper: tab:benchmark_{env} (App. E.4), f_perf_adj and f_gen_adj under the "
              "configuration tuned for performance (HPT Perf) and for generalizability "
              "(HPT Gen); it reports no raw scores or instabilities for transfer",

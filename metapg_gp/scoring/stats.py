@@ -53,6 +53,10 @@ class Interval:
     def excludes_zero(self) -> bool:
         return self.low > 0.0 or self.high < 0.0
 
+    def negated(self) -> Interval:
+        """The interval of ``-value`` (a difference read the other way round)."""
+        return Interval(-self.value, -self.high, -self.low, self.n)
+
 
 def _array(x: Sequence[float] | np.ndarray) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64).reshape(-1)
@@ -62,7 +66,9 @@ def _array(x: Sequence[float] | np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=256)
-def _t_quantile(level: float, df: int) -> float:
+def t_quantile(df: int, level: float = LEVEL) -> float:
+    """The two-sided ``level`` quantile of Student's t with ``df`` degrees of freedom (4.30 for
+    df = 2 at 95 %)."""
     return float(sps.t.ppf(0.5 + level / 2, df))
 
 
@@ -72,7 +78,7 @@ def mean_interval(x: Sequence[float] | np.ndarray, level: float = LEVEL) -> Inte
     n, m = a.size, float(a.mean())
     if n < 2:
         return Interval(m, math.nan, math.nan, n)
-    half = _t_quantile(level, n - 1) * float(a.std(ddof=1)) / math.sqrt(n)
+    half = t_quantile(n - 1, level) * float(a.std(ddof=1)) / math.sqrt(n)
     return Interval(m, m - half, m + half, n)
 
 
