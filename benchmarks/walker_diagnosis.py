@@ -187,7 +187,8 @@ class Args:
     out: str = "runs/walker-diagnosis"
     """folder of the arms' JSON files (an arm whose file exists is skipped)"""
     plot: bool = False
-    """only draw <out>/walker-diagnosis.png from the arms' files there"""
+    """only draw <out>/walker-diagnosis.png and write <out>/walker-diagnosis.md from the arms'
+    files there"""
 
 
 def plot(out: Path) -> Path:
@@ -220,13 +221,35 @@ def plot(out: Path) -> Path:
     return save_figure(fig, out / "walker-diagnosis.png")
 
 
+def table(out: Path) -> Path:
+    """``<out>/walker-diagnosis.md``: each arm's final deterministic return on the training
+    config (normalized as f_perf: return / 1,000) per seed, its last training episodes, cost."""
+    lines = ["| arm | seeds | f_perf of the final policy, per seed | mean | training return, "
+             "last 5 episodes (per seed) | CPU-s |", "|---|---|---|---|---|---|"]
+    for path in sorted(out.glob("*.json")):
+        res = json.loads(path.read_text())
+        last = ", ".join(f"{np.mean(r[-5:]):.0f}" for r in res.get("train_returns", []) if r)
+        final = res.get("final_eval_returns")
+        if final is None:  # the gradients arm: training curve only
+            lines.append(f"| {res['arm']} (walker_perf_sg on EvolvedSAC) | "
+                         f"{', '.join(map(str, res['seeds']))} | - | - | {last} | - |")
+            continue
+        per_seed = [float(np.mean(r)) / 1000.0 for r in final]
+        lines.append(f"| {res['arm']} | {', '.join(map(str, res['seeds']))} | "
+                     f"{', '.join(f'{x:.3f}' for x in per_seed)} | {np.mean(per_seed):.3f} | "
+                     f"{last} | {res['cpu_s']:.0f} |")
+    path = out / "walker-diagnosis.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     a = parse_settings(Args, argv, __doc__)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"command: {command('walker_diagnosis', a)}", flush=True)
     if a.plot:
-        print(f"wrote {plot(out)}")
+        print(f"wrote {plot(out)} and {table(out)}")
         return 0
     for arm in a.arms:
         path = out / f"{arm}.json"
