@@ -13,7 +13,8 @@ Rows (paper App. D tables, ``reports/data/reported_scores.csv``):
 - ``hpt-perf`` / ``hpt-gen``: SB3's own SAC (learned alpha; the stand-in for ACME SAC) with
   the configuration of a ``metapg tune sb3-sac`` study that has the best adjusted performance /
   generalizability ("ACME SAC HPT Perf / Gen");
-- for Ant and Humanoid: ``ant_perf``, ``humanoid_perf`` and ``sac``.
+- for Ant and Humanoid: ``ant_perf``, ``humanoid_perf`` and ``sac``, and our readings
+  ``ant_perf_at`` / ``humanoid_perf_at`` (no paper row).
 
 The protocol study (:func:`protocol_study`) scores warm-start SAC under each episode-length
 protocol of an env, beside a do-nothing policy's scores under the same protocol.
@@ -92,7 +93,11 @@ def default_rows(env: str, tuning: Mapping[str, Mapping[str, Mapping[str, Any]]]
                 Row("ant_perf", "Ant performer", "ant_perf",
                     selected_for="f_perf_adj" if env == "ant" else None),
                 Row("humanoid_perf", "Humanoid performer", "humanoid_perf",
-                    selected_for="f_perf_adj" if env == "humanoid" else None)]
+                    selected_for="f_perf_adj" if env == "humanoid" else None),
+                *(Row(f"{robot}_perf_at", f"{robot.title()} performer, policy term at ã_t",
+                      f"{robot}_perf_at", note="our reading, not the printed equation: "
+                      "min_i Q_i(s_t, ã_t) in the policy loss (no paper row)")
+                  for robot in ("ant", "humanoid"))]
     else:
         rows = [WARM_START,
                 Row("perf", "Best performer", f"{env}_perf", selected_for="f_perf_adj"),
