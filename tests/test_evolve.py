@@ -18,7 +18,7 @@ from metapg_gp.reports.tables import show_run
 from metapg_gp.scoring.records import EvalResult, Status, failure_score, finite_scores
 from metapg_gp.scoring.surrogate import evaluate as surrogate
 from metapg_gp.search.config import SCHEDULES, SURROGATE_EVALUATOR, EvolutionConfig
-from metapg_gp.search.evolve import Callback, Evolution, with_instability
+from metapg_gp.search.evolve import Callback, Evolution
 from metapg_gp.search.loop import NSGA2Loop
 from metapg_gp.search.nsga import (
     WORST_MINIMIZED,
@@ -26,6 +26,7 @@ from metapg_gp.search.nsga import (
     deap_classes,
     objective_values,
     rank_and_select,
+    with_instability,
 )
 from metapg_gp.search.phases import merge, meta_test, validate
 from metapg_gp.search.results import RunView

@@ -15,6 +15,9 @@ from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.backends import SerialBackend
 from metapg_gp.search.cache import CachedEvaluation
 from metapg_gp.search.config import SURROGATE_EVALUATOR
+from metapg_gp.search.database import connect_sqlite
+from metapg_gp.search.keys import eval_key, graph_hash, key_fingerprint
+from metapg_gp.search.schema import FORMAT, TABLES
 from metapg_gp.search.store import (
     Member,
     RunStore,
@@ -51,6 +54,30 @@ def test_create_open_and_errors(tmp_path) -> None:
     sqlite3.connect(other / "run.sqlite").execute("CREATE TABLE t (x)").connection.commit()
     with pytest.raises(StoreError, match="not a MetaPG run store"):
         RunStore.open(other)
+
+
+def test_the_on_disk_format_and_its_keys(tmp_path) -> None:
+    """A fresh store holds the schema's tables with the columns stores already on disk have;
+    the Optuna study's connection is opened as the store's (WAL writer, read-only reader)."""
+    with RunStore.create(tmp_path / "r", {}) as store:
+        names = {r[0] for r in store.db.execute("SELECT name FROM sqlite_master WHERE "
+                                                "type='table'").fetchall()}
+        columns = [r[1] for r in store.db.execute("PRAGMA table_info(evaluations)").fetchall()]
+        assert names == set(TABLES) and store.get_meta("format") == FORMAT == "metapg-run/1"
+    assert columns == ["key", "fingerprint", "env", "seeds", "budget", "evaluator", "phase",
+                       "generation", "source", "graph", "status", "scores", "per_seed",
+                       "wall_time", "error", "record", "created"]
+    key = eval_key("d1g", "pendulum", [0, 1], "quick", "e")
+    assert key == "d1g|pendulum|0,1|quick|e" and key_fingerprint(key) == "d1g"
+    assert key_fingerprint("invalid:" + graph_hash("{}")) == "invalid:" + graph_hash("{}")
+    writer = connect_sqlite(tmp_path / "o.sqlite")
+    assert writer.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    writer.execute("CREATE TABLE t (x)")
+    reader = connect_sqlite(tmp_path / "o.sqlite", readonly=True)
+    with pytest.raises(sqlite3.OperationalError, match="readonly"):
+        reader.execute("INSERT INTO t VALUES (1)")
+    writer.close()
+    reader.close()
 
 
 def test_evaluation_round_trip_keeps_nan_and_first_writer(tmp_path) -> None:

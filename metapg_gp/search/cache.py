@@ -14,7 +14,8 @@ from typing import Any
 from metapg_gp.genome.fingerprint import Fingerprint, fingerprint
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult
-from metapg_gp.search.store import RunStore, graph_hash, key_fingerprint
+from metapg_gp.search.keys import graph_hash, key_fingerprint
+from metapg_gp.search.store import RunStore
 from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_task
 
 

@@ -1,13 +1,12 @@
 """Algorithm 1 of the paper (MetaPG overview): the loss search on the library's NSGA-II loop.
 
 The generations are :class:`~metapg_gp.search.loop.NSGA2Loop`'s: ``P_0`` = warm-start copies
-(SAC) padded with different random inactive nodes (App. B, "Warm-starting");
-``Q_t = Offspring(P_t)`` is a binary tournament on (rank, crowding) followed by mutation only
-(App. B, "Mutation"); ``P_t = RankAndSelect(P_{t-1} ∪ Q_{t-1})`` is ``tools.selNSGA2`` (App. B,
-"Encoding multiple objectives"). What the loss search adds is its ``Eval``: every graph passes
-the consistency check and the gradient fingerprint before anything trains, and a fingerprint
-cache keyed by (fingerprint, env, seeds, budget, evaluator) in the run store skips repeated
-work (Sec. 3.3, "Hashing"); checkpoints, exports and progress are callbacks.
+(SAC) padded with random inactive nodes (App. B, "Warm-starting"), ``Offspring`` a binary
+tournament on (rank, crowding) and mutation only, ``RankAndSelect`` ``tools.selNSGA2``. The
+loss search adds its ``Eval``: every graph passes the consistency check and the gradient
+fingerprint before anything trains, and a cache keyed by (fingerprint, env, seeds, budget,
+evaluator) in the run store skips repeated work (Sec. 3.3, "Hashing"); checkpoints, exports
+and progress are callbacks.
 """
 
 from __future__ import annotations
@@ -15,17 +14,17 @@ from __future__ import annotations
 import random
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 from deap import tools
 
 from metapg_gp.genome.graph import LossGraph
-from metapg_gp.scoring.fitness import instability
 from metapg_gp.scoring.records import EvalResult, Status, finite_scores
 from metapg_gp.search.backends import Backend, SerialBackend
 from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
+from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import (
     NSGA2Loop,
     as_individual,
@@ -38,37 +37,18 @@ from metapg_gp.search.nsga import (
     make_statistics,
     objective_values,
     rank_and_select,
+    with_instability,
 )
 from metapg_gp.search.store import (
     Member,
     RunStore,
     StoreError,
-    key_fingerprint,
     rng_state_from_json,
     rng_state_to_json,
 )
 
 LOG_COUNTS = ("gen", "evals", "cache_hits", "invalid", "hurdle", "failed", "cpu_s",
               "total_evals", "front", "hypervolume", "wall_s", "utilization")
-
-
-def with_instability(record: EvalResult, reference: EvalResult | None) -> EvalResult:
-    """``record`` with ``instability_perf``/``instability_gen`` = sigma / sigma_WS added when
-    missing, the spread of each score over seeds relative to the warm start's on the same seeds
-    (App. D tables; the stability the paper encodes implicitly).
-
-    Args:
-        record: A record of one phase.
-        reference: The warm start's record of the same phase, env and seeds.
-    """
-    if record.status.failed or reference is None or reference.status.failed:
-        return record
-    add = {}
-    for name in ("perf", "gen"):
-        ref_std, xs = reference.scores.get(f"f_{name}_std"), record.per_seed.get(f"f_{name}")
-        if f"instability_{name}" not in record.scores and xs and isinstance(ref_std, float):
-            add[f"instability_{name}"] = instability(xs, ref_std)
-    return replace(record, scores={**record.scores, **add}) if add else record
 
 
 # ---------------------------------------------------------------------------- callbacks
@@ -276,9 +256,6 @@ class Evolution:
         return warm_start_population(warm, c.population, self.rng, self.Individual, c.max_size)
 
     # --------------------------------------------------------------------- pieces
-    def _individual(self, graph: LossGraph) -> Any:
-        return as_individual(self.Individual, graph)
-
     def _mutate(self, parent: Any) -> Any:
         """One App. B mutant of ``parent``; with ``remutate`` tries, a mutant whose
         fingerprint is already in the population (or among this batch's children) is drawn
@@ -393,7 +370,7 @@ class Evolution:
         stored = self.store.get_evaluation(member.key)
         if stored is None:
             raise StoreError(f"{self.store.path}: evaluation {member.key[:16]} is missing")
-        ind = self._individual(LossGraph.from_json(member.graph_json))
+        ind = as_individual(self.Individual, LossGraph.from_json(member.graph_json))
         self._assign(ind, member.key, stored.record)
         return ind
 

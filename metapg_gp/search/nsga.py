@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import random
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 from deap import base, creator, tools
 
 from metapg_gp.genome.graph import LossGraph
+from metapg_gp.scoring.fitness import instability
 from metapg_gp.scoring.records import EvalResult, failure_score, finite_scores
 
 WORST_MINIMIZED = 1e15  # above any instability sigma / sigma_WS (fitness.instability caps at 1e12x)
@@ -73,6 +75,25 @@ def objective_values(record: EvalResult,
         return tuple(float(record.scores[n]) for n in names)
     return tuple(failure_score(record.kappa) if w > 0 else WORST_MINIMIZED
                  for _, w in objectives)
+
+
+def with_instability(record: EvalResult, reference: EvalResult | None) -> EvalResult:
+    """``record`` with ``instability_perf``/``instability_gen`` = sigma / sigma_WS added when
+    missing, the spread of each score over seeds relative to the warm start's on the same seeds
+    (App. D tables; the stability the paper encodes implicitly).
+
+    Args:
+        record: A record of one phase.
+        reference: The warm start's record of the same phase, env and seeds.
+    """
+    if record.status.failed or reference is None or reference.status.failed:
+        return record
+    add = {}
+    for name in ("perf", "gen"):
+        ref_std, xs = reference.scores.get(f"f_{name}_std"), record.per_seed.get(f"f_{name}")
+        if f"instability_{name}" not in record.scores and xs and isinstance(ref_std, float):
+            add[f"instability_{name}"] = instability(xs, ref_std)
+    return replace(record, scores={**record.scores, **add}) if add else record
 
 
 def deap_classes(weights: Sequence[float], base_class: type = LossGraph) -> type:

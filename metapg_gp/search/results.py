@@ -20,10 +20,10 @@ from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult, finite_scores
 from metapg_gp.search.config import EvolutionConfig
-from metapg_gp.search.evolve import with_instability
-from metapg_gp.search.nsga import objective_values
+from metapg_gp.search.keys import key_fingerprint
+from metapg_gp.search.nsga import objective_values, with_instability
 from metapg_gp.search.schedule import open_run
-from metapg_gp.search.store import Member, RunStore, StoreError, key_fingerprint
+from metapg_gp.search.store import Member, RunStore, StoreError
 
 ROLES = ("best-performer", "best-generalizer")
 

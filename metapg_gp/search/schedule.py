@@ -29,8 +29,10 @@ from metapg_gp.search.backends import Backend
 from metapg_gp.search.cache import Outcome, Pending
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
+from metapg_gp.search.keys import key_fingerprint
+from metapg_gp.search.loop import as_individual
 from metapg_gp.search.nsga import assign_rank_crowding, binary_tournament, rank_and_select
-from metapg_gp.search.store import Member, RunStore, StoreError, key_fingerprint
+from metapg_gp.search.store import Member, RunStore, StoreError
 from metapg_gp.search.tasks import crashed
 
 
@@ -150,7 +152,7 @@ class AsyncEvolution(Evolution):
         """The checkpoint's offspring in flight, in order: those the store now answers are
         ready at once (returned before any later result); the others run again."""
         for member in self._to_resubmit:
-            child = self._individual(LossGraph.from_json(member.graph_json))
+            child = as_individual(self.Individual, LossGraph.from_json(member.graph_json))
             prepared = self.evaluation.prepare(child, generation=self.filling)
             if isinstance(prepared, Pending):
                 child.key = prepared.key

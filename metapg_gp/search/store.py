@@ -1,10 +1,13 @@
-"""The run store: one SQLite database per run directory (docs/design.md "Store and resume").
+"""The run store: one SQLite database per run directory (docs/design.md "Store and resume";
+its tables: :mod:`~metapg_gp.search.schema`, opened as :mod:`~metapg_gp.search.database`
+says).
 
 WAL mode, written by the driver only. It holds the run config, every evaluation keyed by
-(fingerprint, env, seeds, budget, evaluator) with its graph JSON, status, scores, per-seed raw
-scores, wall time and error text (committed as each evaluation finishes, so a crash loses no
-finished work), and one checkpoint per finished generation: the population, the offspring,
-the Pareto front, the logbook row and the state of the driver's ``random.Random``.
+(fingerprint, env, seeds, budget, evaluator) (:mod:`~metapg_gp.search.keys`) with its graph
+JSON, status, scores, per-seed raw scores, wall time and error text (committed as each
+evaluation finishes, so a crash loses no finished work), and one checkpoint per finished
+generation: the population, the offspring, the Pareto front, the logbook row and the state of
+the driver's ``random.Random``.
 
 Every read and write is guarded: a corrupt page, a record with missing fields or a config of
 the wrong type surfaces as one :class:`StoreError` line naming the run directory, whenever it
@@ -15,7 +18,6 @@ by commands that write.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sqlite3
@@ -27,54 +29,15 @@ from typing import Any
 
 from metapg_gp.errors import MetaPGError
 from metapg_gp.scoring.records import EvalResult, RecordError
+from metapg_gp.search.database import connect, use_wal
+from metapg_gp.search.keys import graph_hash
+from metapg_gp.search.schema import FORMAT, SCHEMA, TABLES
 
 FILENAME = "run.sqlite"
-FORMAT = "metapg-run/1"
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS graphs (hash TEXT PRIMARY KEY, json TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS evaluations (
-    key TEXT PRIMARY KEY, fingerprint TEXT, env TEXT NOT NULL, seeds TEXT NOT NULL,
-    budget TEXT NOT NULL, evaluator TEXT NOT NULL, phase TEXT NOT NULL,
-    generation INTEGER NOT NULL, source TEXT NOT NULL, graph TEXT NOT NULL,
-    status TEXT NOT NULL, scores TEXT NOT NULL, per_seed TEXT NOT NULL, wall_time REAL,
-    error TEXT, record TEXT NOT NULL, created REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS individuals (
-    generation INTEGER NOT NULL, role TEXT NOT NULL, position INTEGER NOT NULL,
-    graph TEXT NOT NULL, key TEXT NOT NULL, PRIMARY KEY (generation, role, position));
-CREATE TABLE IF NOT EXISTS generations (
-    generation INTEGER PRIMARY KEY, rng TEXT, logbook TEXT NOT NULL, created REAL NOT NULL);
-"""
-_TABLES = ("meta", "graphs", "evaluations", "individuals", "generations")
 
 
 class StoreError(MetaPGError, ValueError):
     """A missing, corrupt, read-only or foreign run store (printed as one line by the CLI)."""
-
-
-def graph_hash(graph_json: str) -> str:
-    """Content hash of a graph's JSON (identity for humans, App. B uses gradients instead)."""
-    return hashlib.sha256(graph_json.encode()).hexdigest()
-
-
-def eval_key(fingerprint: str, env: str, seeds: Sequence[int], budget: str,
-             evaluator: str) -> str:
-    """Cache key of one evaluation (paper Sec. 3.3, "Hashing").
-
-    Args:
-        fingerprint: Gradient digest (App. B), or a baseline's name.
-        env: Env name.
-        seeds: The seed set.
-        budget: Budget name.
-        evaluator: Evaluator signature (import path and options).
-    """
-    return f"{fingerprint}|{env}|{','.join(map(str, seeds))}|{budget}|{evaluator}"
-
-
-def key_fingerprint(key: str) -> str:
-    """The fingerprint part of an :func:`eval_key` (the whole key of an ``invalid:`` one)."""
-    return key.split("|", 1)[0]
 
 
 def rng_state_to_json(state: tuple[Any, ...]) -> str:
@@ -131,19 +94,6 @@ def _dumps(x: Any) -> str:
     return json.dumps(x, allow_nan=True, sort_keys=True)
 
 
-def _connect(path: str, readonly: bool) -> sqlite3.Connection:
-    if path == ":memory:" or not readonly:
-        return sqlite3.connect(path, timeout=30.0, isolation_level=None)
-    uri = Path(path).resolve().as_uri()
-    db = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=30.0, isolation_level=None)
-    try:
-        db.execute("SELECT name FROM sqlite_master LIMIT 1").fetchall()
-        return db
-    except sqlite3.OperationalError:  # WAL in a directory we cannot write: no -shm file
-        db.close()
-        return sqlite3.connect(f"{uri}?immutable=1", uri=True, isolation_level=None)
-
-
 class RunStore:
     """SQLite run store of one run directory.
 
@@ -158,7 +108,7 @@ class RunStore:
         self.readonly = readonly
         where = self.path
         try:
-            self.db = _connect(self.path, readonly)
+            self.db = connect(self.path, readonly=readonly)
         except sqlite3.Error as exc:
             raise StoreError(f"{where} is not a MetaPG run store ({exc})") from None
         try:
@@ -167,13 +117,12 @@ class RunStore:
             if not create and "meta" not in names:
                 raise StoreError(f"{where} is not a MetaPG run store (no meta table)")
             if not readonly:
-                self.db.execute("PRAGMA journal_mode=WAL")
-                self.db.execute("PRAGMA synchronous=NORMAL")
-                if not set(_TABLES) <= names:
-                    self.db.executescript(_SCHEMA)
-            elif not set(_TABLES) <= names:
+                use_wal(self.db)
+                if not set(TABLES) <= names:
+                    self.db.executescript(SCHEMA)
+            elif not set(TABLES) <= names:
                 raise StoreError(f"{where} is not a complete MetaPG run store (tables "
-                                 f"{sorted(set(_TABLES) - names)} missing)")
+                                 f"{sorted(set(TABLES) - names)} missing)")
             fmt = self.db.execute("SELECT value FROM meta WHERE key='format'").fetchone()
             if fmt is None and not readonly:
                 self.db.execute("INSERT INTO meta VALUES ('format', ?)", (json.dumps(FORMAT),))
@@ -447,14 +396,3 @@ class _Transaction:
     def __exit__(self, exc_type: object, *rest: object) -> None:
         self.store._q("ROLLBACK" if exc_type else "COMMIT")
 
-
-def connect_sqlite(path: str | Path, *, readonly: bool = False) -> sqlite3.Connection:
-    """A connection to another SQLite database of a run directory (Optuna's), opened as the
-    store opens its own: read-only (as immutable where the directory cannot be written), or
-    writable in WAL mode with ``synchronous=NORMAL`` (a commit survives a killed process
-    without an fsync). It is in autocommit mode (``isolation_level`` None), as the store's."""
-    db = _connect(str(path), readonly)
-    if not readonly:
-        db.execute("PRAGMA journal_mode=WAL")
-        db.execute("PRAGMA synchronous=NORMAL")
-    return db

@@ -25,7 +25,7 @@ from typing import Any
 from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult, Status
-from metapg_gp.search.store import eval_key
+from metapg_gp.search.keys import eval_key
 
 DEFAULT_EVALUATOR = "metapg_gp.scoring.evaluate:evaluate"
 # Evaluator paths of the first, flat package layout, so run stores made then still resume.

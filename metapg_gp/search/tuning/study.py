@@ -36,7 +36,8 @@ from typing import Any
 from metapg_gp.errors import ConfigError
 from metapg_gp.search.backends import Backend, SerialBackend
 from metapg_gp.search.cache import CachedEvaluation, Outcome
-from metapg_gp.search.store import FILENAME, RunStore, StoreError, connect_sqlite
+from metapg_gp.search.database import connect_sqlite
+from metapg_gp.search.store import FILENAME, RunStore, StoreError
 from metapg_gp.search.tasks import EvalSpec
 from metapg_gp.search.tuning.config import (
     DEFAULT_TRIALS,
