@@ -176,6 +176,11 @@ def test_verdict_reversed_and_paper_below() -> None:
     assert line["paper's direction"].startswith("below SAC") and line["verdict"] == "holds"
 
 
+def test_an_interval_end_near_zero_keeps_its_sign() -> None:
+    iv = stats.Interval(-0.0057, -0.0112, -0.00024, 4)
+    assert rp._fmt_interval(iv, signed=True) == "-0.006 [-0.011, -0.0002]"
+
+
 def test_rows_on_other_seeds_are_not_paired() -> None:
     table = _table([0.1, 0.1, 0.1])
     table[2].record.seeds = [2000, 2001, 2002]
@@ -204,6 +209,28 @@ def test_table_from_cells_file_trains_nothing(tmp_path: Path) -> None:
     bad = runner.invoke(app, ["reproduce", "scores", "--from-cells", str(path), "--env",
                               "cartpole"])
     assert bad.exit_code == 2 and "holds cells of pendulum" in bad.output
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
+
+
+@pytest.mark.parametrize("cells", sorted(RESULTS.glob("*/*-cells.json")), ids=lambda p: p.name)
+def test_committed_tables_are_their_cells_and_verdicts_follow_the_paired_interval(
+        cells: Path) -> None:
+    table = cells.with_name(cells.name.replace("-cells.json", "-scores.csv"))
+    if not table.exists():
+        pytest.skip("a protocol study or transfer table")
+    env, rows, records = rp.load_cells(cells)
+    rebuilt = rp.table_rows(rp.cells(rows, records, env, records[0].kappa))
+    with open(table, newline="") as f:
+        committed = list(csv.DictReader(f))
+    assert committed == rebuilt, "re-issue it: metapg reproduce scores --from-cells ..."
+    assert "| verdict |" in table.with_suffix(".md").read_text()
+    for line in committed:
+        if line["verdict"] in ("holds", "reversed"):
+            metric = "f_perf" if "Δf_perf" in line["paper's direction"] else "f_gen"
+            low, high = line[f"Δ{metric} vs SAC (paired)"].split("[")[1].rstrip("]").split(",")
+            assert float(low) > 0 or float(high) < 0, line["row"]
 
 
 def test_tuned_rows_come_back_from_their_cells(tmp_path: Path) -> None:

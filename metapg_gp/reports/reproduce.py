@@ -171,11 +171,18 @@ def _fmt(x: float | None) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.3f}"
 
 
+def _fmt_end(x: float, signed: bool) -> str:
+    """Three decimals, more for a nonzero value that would round to 0 (so an interval's end
+    on one side of 0 never prints as 0)."""
+    digits = 3 if x == 0 or abs(x) >= 0.0005 else -math.floor(math.log10(abs(x)))
+    return f"{x:{'+' if signed else ''}.{digits}f}"
+
+
 def _fmt_interval(iv: stats.Interval, signed: bool = False) -> str:
-    f = "{:+.3f}" if signed else "{:.3f}"
+    value = f"{iv.value:{'+' if signed else ''}.3f}"
     if not (math.isfinite(iv.low) and math.isfinite(iv.high)):
-        return f.format(iv.value)
-    return f"{f.format(iv.value)} [{f.format(iv.low)}, {f.format(iv.high)}]"
+        return value
+    return f"{value} [{_fmt_end(iv.low, signed)}, {_fmt_end(iv.high, signed)}]"
 
 
 def table_rows(table: Sequence[Cell]) -> list[dict[str, str]]:
