@@ -29,6 +29,7 @@ def _die_once_then_evaluate(marker: Path, task: EvalTask):
     return run_task(task)
 
 
+@pytest.mark.slow
 def test_ray_retries_a_killed_worker(tmp_path: Path) -> None:
     from functools import partial
 
@@ -48,6 +49,7 @@ def test_ray_retries_a_killed_worker(tmp_path: Path) -> None:
         ray.shutdown()
 
 
+@pytest.mark.slow
 def test_ray_backend_runs_an_evolution(tmp_path: Path) -> None:
     from metapg_gp.search.config import EvolutionConfig
     from metapg_gp.search.evolve import Evolution
