@@ -224,7 +224,10 @@ def plot(out: Path) -> Path:
 def table(out: Path) -> Path:
     """``<out>/walker-diagnosis.md``: each arm's final deterministic return on the training
     config (normalized as f_perf: return / 1,000) per seed, its last training episodes, cost."""
-    lines = ["| arm | seeds | f_perf of the final policy, per seed | mean | training return, "
+    arms = " ".join(sorted(json.loads(p.read_text())["arm"] for p in out.glob("*.json")))
+    lines = [f"Arms trained by `python benchmarks/walker_diagnosis.py --arms {arms} --episodes "
+             f"50 --seeds 0 1 --out {out}`; this table by the same command with `--plot`.", "",
+             "| arm | seeds | f_perf of the final policy, per seed | mean | training return, "
              "last 5 episodes (per seed) | CPU-s |", "|---|---|---|---|---|---|"]
     for path in sorted(out.glob("*.json")):
         res = json.loads(path.read_text())
