@@ -4,20 +4,25 @@ Run: ``python benchmarks/bench_search.py`` or ``metapg bench search`` (``--part 
 ``ray`` or ``methods``; ``--out DIR`` writes the tables, JSON and plots there).
 
 # what is measured
+Every figure is taken over the same window of wall time for both schedules, from the run's
+start: a run stops at its first generation boundary after the window (the async one then lets
+its offspring in flight finish), and what happens after the window is not counted.
+Evaluations are those that *finished* inside it, counted as full evaluations, hurdle
+rejections and failures apart; utilization is the workers' busy time (each record's
+``busy`` interval) clipped to the window over (window x workers), exact and never above 100 %
+(:mod:`metapg_gp.search.busy`); hypervolume (reference 0, 0) is the front's at the last
+logbook row inside the window; ``new/row`` is the number of trained (not cached, not invalid)
+candidates per logbook row, i.e. per generation for the generational schedule.
+
 - ``schedules``: the quick Pendulum preset (real ``evaluate``) on the process backend with
-  ``workers`` workers, the paper's generational Algorithm 1 against ``--schedule async``, each
-  for the same wall time (``minutes``; a run stops at its first generation boundary after it,
-  the async one then lets its offspring in flight finish): trained evaluations per wall-hour,
-  worker utilization (CPU-seconds of the evaluations / (wall time x workers)), and the front's
-  hypervolume (reference 0, 0) at the last logbook row within the common wall time.
+  ``workers`` workers, the paper's generational Algorithm 1 against ``--schedule async``.
 - ``ray``: a Ray local cluster of ``ray_workers`` workers and a stand-in evaluator
   (``metapg_gp.scoring.surrogate:mixed_evaluate``) whose durations follow a measured mix of
   hurdle rejections and full evaluations (``mix``: rejection fraction, seconds of a
-  rejection, seconds of a full evaluation; times scaled down so the part runs in minutes;
-  utilization does not depend on the scale): utilization and evaluations per wall-hour of both
-  schedules, after an untimed 20 s warm-up that starts Ray's worker processes. The driver
-  (mutation, fingerprints, selection) needs a free core: on a loaded machine it, not the
-  schedule, sets the rate.
+  rejection, seconds of a full evaluation; the time is slept, so 8 workers fit on 2 cores),
+  for each of ``ray_populations``, after an untimed 20 s warm-up that starts Ray's worker
+  processes. The driver (mutation, fingerprints, selection: ~10 ms per offspring) needs a
+  free core: on a loaded machine it, not the schedule, sets the rate.
 - ``methods``: on the quick Pendulum preset, NSGA-II (generational, the paper's), NSGA-II
   with ``--remutate`` (an offspring whose fingerprint is already in the population is mutated
   again, up to ``remutate`` times), random search (independent App. B mutants of the padded
@@ -58,8 +63,10 @@ class Args:
     """run seed (repeat k of the methods part uses seed + k)"""
     ray_workers: int = 8
     """Ray workers (ray part)"""
-    ray_minutes: float = 1.5
-    """wall time per schedule (ray part)"""
+    ray_populations: tuple[int, ...] = (12, 100, 1000)
+    """populations of the ray part, each run with both schedules"""
+    ray_minutes: tuple[float, ...] = (1.5, 3.0, 6.0)
+    """wall time per schedule (ray part): one value, or one per population"""
     mix: str = "0.77,0.6,6.0"
     """rejection fraction, seconds per rejection, seconds per full evaluation (ray part)"""
     repeats: int = 3
@@ -109,6 +116,7 @@ def _open_ended(preset: Any, **overrides: Any) -> Any:
 
 def _run(config: Any, backend: Any, seconds: float | None = None,
          kind: type | None = None) -> dict[str, Any]:
+    from metapg_gp.search.busy import record_interval
     from metapg_gp.search.schedule import loop_class
     from metapg_gp.search.store import RunStore
 
@@ -117,38 +125,42 @@ def _run(config: Any, backend: Any, seconds: float | None = None,
         callbacks = [] if seconds is None else [_WallClock(seconds)]
         loop = (kind or loop_class(config))(config, store=store, backend=backend,
                                             callbacks=callbacks)
-        start = time.monotonic()
+        began, start = time.time(), time.monotonic()
         loop.run()
         wall = time.monotonic() - start
         log = store.logbook()
+        evaluations = [{"status": e.record.status.value, "busy": interval}
+                       for e in store.evaluations()
+                       if (interval := record_interval(e.record.extra)) is not None]
         store.close()
-    return {"wall_s": wall, "log": log, "workers": backend.workers_count}
+    return {"wall_s": wall, "log": log, "workers": backend.workers_count, "began": began,
+            "evaluations": evaluations}
 
 
-def _summary(res: dict[str, Any], common_s: float | None = None) -> dict[str, float]:
-    log = res["log"]
-    evals = sum(r["evals"] for r in log)
-    cpu = sum(r["cpu_s"] for r in log)
-    wall = res["wall_s"]
-    hv = log[-1]["hypervolume"] if log else 0.0
-    if common_s is not None:
-        elapsed, hv = 0.0, 0.0
-        for r in log:
-            elapsed += r["wall_s"]
-            if elapsed <= common_s:
-                hv = r["hypervolume"]
-    return {"evaluations": evals, "wall_s": wall, "evals_per_wall_hour": evals / wall * 3600,
-            "utilization": cpu / (wall * res["workers"]),
-            "utilization_steady": _steady_utilization(log, res["workers"]), "hypervolume": hv}
+def _summary(res: dict[str, Any], window_s: float) -> dict[str, Any]:
+    """The run over its first ``window_s`` wall-seconds: evaluations that finished inside,
+    full evaluations and hurdle rejections apart, exact utilization (busy intervals clipped to
+    the window, :mod:`metapg_gp.search.busy`), the front's hypervolume at the last logbook row
+    inside, and the trained evaluations per logbook row (per generation for the generational
+    schedule, per ``population`` completions for the asynchronous one)."""
+    from metapg_gp.search.busy import utilization
 
-
-def _steady_utilization(log: list[dict[str, Any]], workers: int) -> float:
-    """Utilization over the logbook rows between the first (the initial population's batch)
-    and the last (the drain after the stop, when in-flight evaluations finish on fewer
-    workers): the steady state of a run; the whole-run figure over all rows if fewer than 3."""
-    rows = log[1:-1] if len(log) >= 3 else log
-    wall = sum(r["wall_s"] for r in rows)
-    return sum(r["cpu_s"] for r in rows) / (wall * workers) if wall > 0 else 0.0
+    start, end = res["began"], res["began"] + window_s
+    done = [e for e in res["evaluations"] if e["busy"][1] <= end]
+    hurdle = sum(e["status"] == "hurdle_failed" for e in done)
+    failed = sum(e["status"] not in ("ok", "hurdle_failed") for e in done)
+    elapsed, hv, rows = 0.0, 0.0, []
+    for r in res["log"]:
+        elapsed += r["wall_s"]
+        if elapsed <= window_s:
+            hv = r["hypervolume"]
+            rows.append(r["evals"])
+    return {"window_s": window_s, "evaluations": len(done), "full": len(done) - hurdle - failed,
+            "hurdle": hurdle, "failed": failed, "evals_per_wall_hour": len(done) / window_s * 3600,
+            "utilization": utilization([e["busy"] for e in res["evaluations"]], start, end,
+                                       res["workers"]),
+            "hypervolume": hv, "rows": len(rows),
+            "new_per_row": sum(rows) / len(rows) if rows else 0.0, "wall_s": res["wall_s"]}
 
 
 def bench_schedules(args: Args) -> dict[str, Any]:
@@ -162,8 +174,8 @@ def bench_schedules(args: Args) -> dict[str, Any]:
             max_evaluations=100_000, schedule=schedule, evaluator=args.evaluator or None)
         with ProcessBackend(args.workers) as backend:
             out[schedule] = _run(cfg, backend, args.minutes * 60)
-    common = min(r["wall_s"] for r in out.values())
-    return {k: {**_summary(v, common), "log": v["log"]} for k, v in out.items()}
+    return {k: {**_summary(v, args.minutes * 60), "log": v["log"],
+                "intervals": v["evaluations"]} for k, v in out.items()}
 
 
 def bench_ray(args: Args) -> dict[str, Any]:
@@ -171,22 +183,30 @@ def bench_ray(args: Args) -> dict[str, Any]:
     from metapg_gp.search.backends import RayBackend
     from metapg_gp.search.presets import get_preset
 
+    if len(args.ray_minutes) not in (1, len(args.ray_populations)):
+        raise SystemExit("--ray-minutes takes one value, or one per --ray-populations value")
+    minutes = (args.ray_minutes * len(args.ray_populations) if len(args.ray_minutes) == 1
+               else args.ray_minutes)
     os.environ[MIX_VAR] = args.mix  # read by the workers of the local cluster
-    out = {}
+    out: dict[str, Any] = {}
     with RayBackend(args.ray_workers) as backend:
         # warm-up, not timed: Ray starts its worker processes (each imports torch) on first use
         warm = _open_ended(get_preset("pendulum-quick"),
-            seed=args.seed + 1, population=args.population,
+            seed=args.seed + 1, population=args.ray_populations[0],
             max_evaluations=100_000, schedule="async",
             evaluator="metapg_gp.scoring.surrogate:mixed_evaluate")
         _run(warm, backend, 20.0)
-        for schedule in ("generational", "async"):
-            cfg = _open_ended(get_preset("pendulum-quick"),
-                seed=args.seed, population=args.population,
-                max_evaluations=100_000, schedule=schedule,
-                evaluator="metapg_gp.scoring.surrogate:mixed_evaluate")
-            out[schedule] = _run(cfg, backend, args.ray_minutes * 60)
-    return {k: _summary(v) for k, v in out.items()}
+        for population, window in zip(args.ray_populations, minutes, strict=True):
+            part = {}
+            for schedule in ("generational", "async"):
+                cfg = _open_ended(get_preset("pendulum-quick"),
+                    seed=args.seed, population=population,
+                    max_evaluations=1_000_000, schedule=schedule,
+                    evaluator="metapg_gp.scoring.surrogate:mixed_evaluate")
+                res = _run(cfg, backend, window * 60)
+                part[schedule] = {**_summary(res, window * 60), "log": res["log"]}
+            out[str(population)] = part
+    return out
 
 
 # ---------------------------------------------------------------------------- methods
@@ -261,23 +281,40 @@ def _hv_at(log: list[dict[str, Any]], evals: float) -> float:
     return hv
 
 
+def _schedule_lines(g: dict[str, Any], a: dict[str, Any]) -> list[str]:
+    lines = [f"{'schedule':<14}{'evals':>7}{'full':>6}{'hurdle':>8}{'evals/wall-h':>14}"
+             f"{'utilization':>13}{'new/row':>9}{'hypervolume':>13}"]
+    for k, r in (("generational", g), ("async", a)):
+        lines.append(f"{k:<14}{r['evaluations']:>7.0f}{r['full']:>6}{r['hurdle']:>8}"
+                     f"{r['evals_per_wall_hour']:>14.0f}{100 * r['utilization']:>12.1f}%"
+                     f"{r['new_per_row']:>9.1f}{r['hypervolume']:>13.4f}")
+    ratio = a["evals_per_wall_hour"] / max(g["evals_per_wall_hour"], 1e-9)
+    full = a["full"] / g["full"] if g["full"] else float("nan")
+    lines.append(f"async / generational: {ratio:.2f}x evaluations per wall-hour, "
+                 f"{full:.2f}x full evaluations")
+    return lines
+
+
+_LEGEND = ("evals: evaluations finished inside the window (full + hurdle + failed); "
+           "utilization: worker busy time clipped to the window / (window x workers), exact; "
+           "new/row: trained evaluations per logbook row (a generation; async: per population "
+           "completions); hypervolume: the front's at the last logbook row inside the window")
+
+
 def format_part(name: str, res: dict[str, Any], args: Args) -> str:
-    if name in ("schedules", "ray"):
-        g, a = res["generational"], res["async"]
-        what = (f"process backend, {args.workers} workers, quick Pendulum preset, "
-                f"{args.minutes:g} min each" if name == "schedules" else
-                f"Ray local cluster, {args.ray_workers} workers, stand-in mix {args.mix}")
-        lines = [what, f"{'schedule':<14}{'evals':>7}{'evals/wall-h':>14}{'utilization':>13}"
-                       f"{'steady':>9}{'hypervolume':>13}"]
-        for k, r in (("generational", g), ("async", a)):
-            lines.append(f"{k:<14}{r['evaluations']:>7.0f}{r['evals_per_wall_hour']:>14.0f}"
-                         f"{100 * r['utilization']:>12.1f}%"
-                         f"{100 * r.get('utilization_steady', 0.0):>8.1f}%"
-                         f"{r['hypervolume']:>13.4f}")
-        lines.append("utilization: CPU-s of evaluations / (wall x workers) over the run; steady: "
-                     "without the first logbook row (initial population) and the last (drain)")
-        ratio = a["evals_per_wall_hour"] / max(g["evals_per_wall_hour"], 1e-9)
-        lines.append(f"async / generational: {ratio:.2f}x evaluations per wall-hour")
+    if name == "schedules":
+        lines = [f"process backend, {args.workers} workers, quick Pendulum preset, population "
+                 f"{args.population}, {args.minutes:g} min each",
+                 *_schedule_lines(res["generational"], res["async"]), _LEGEND]
+        return "\n".join(lines)
+    if name == "ray":
+        lines = [f"Ray local cluster, {args.ray_workers} workers, stand-in mix {args.mix} "
+                 "(rejection fraction, s per rejection, s per full evaluation)"]
+        for population, part in res.items():
+            lines.append(f"population {population}, "
+                         f"{part['generational']['window_s'] / 60:g} min each")
+            lines += _schedule_lines(part["generational"], part["async"])
+        lines.append(_LEGEND)
         return "\n".join(lines)
     lines = [f"methods on the quick Pendulum preset, {args.repeats} repeats x "
              f"{args.evaluations} trained evaluations: front hypervolume (reference 0, 0), "

@@ -87,7 +87,7 @@ def test_async_on_the_process_backend(tmp_path: Path) -> None:
     with RunStore.open(d) as store:
         log = store.logbook()
         assert len(log) == 3 and store.config["schedule"] == "async"
-        assert all(0 <= row["utilization"] for row in log if row["utilization"] is not None)
+        assert all(0 <= row["utilization"] <= 1 for row in log if row["utilization"] is not None)
     assert runner.invoke(app, ["show", str(d)]).exit_code == 0
 
 
@@ -172,3 +172,30 @@ def test_remutation_avoids_fingerprints_in_the_population(
     calls["n"], calls["forced"] = 0, 10  # every draw a duplicate: kept after the 3 retries
     child = evo._mutate(evo.population[0])
     assert calls["n"] == 4 and evo.evaluation.fingerprint(child).digest in population
+
+
+def test_busy_intervals_are_clipped_to_the_window() -> None:
+    from metapg_gp.search.busy import busy_seconds, record_interval, utilization
+
+    # two workers over [10, 20]: one busy 5..15 (5 s inside), one 12..30 (8 s inside)
+    intervals = [(5.0, 15.0), (12.0, 30.0)]
+    assert busy_seconds(intervals, 10.0, 20.0) == pytest.approx(13.0)
+    assert utilization(intervals, 10.0, 20.0, 2) == pytest.approx(0.65)
+    # crediting whole evaluations to the window they finish in would read 10 / 20 = 50 % for
+    # the first one alone; clipping never reads above 100 % for back-to-back evaluations
+    chain = [(float(t), float(t + 3)) for t in range(0, 30, 3)]
+    assert utilization(chain, 4.0, 11.0, 1) == pytest.approx(1.0)
+    assert utilization(chain, 4.0, 4.0, 1) == 0.0
+    assert record_interval({"busy": [1, 2.5]}) == (1.0, 2.5)
+    assert record_interval({"busy": "x"}) is None and record_interval({}) is None
+
+
+def test_every_trained_record_carries_its_busy_interval() -> None:
+    store = RunStore(":memory:")
+    before = time.time()
+    AsyncEvolution(config(generations=1), store=store).run()
+    trained = [e.record for e in store.evaluations("train") if e.source == "evaluated"]
+    assert trained
+    for rec in trained:
+        a, b = rec.extra["busy"]
+        assert before <= a <= b <= time.time()

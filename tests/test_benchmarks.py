@@ -61,8 +61,9 @@ def test_bench_search_prints_every_part(tmp_path) -> None:
     for part, extra, pattern in (
             ("schedules", ["--minutes", "0.02", "--workers", "1"],
              r"async / generational: \d+\.\d+x"),
-            ("ray", ["--ray-minutes", "0.02", "--ray-workers", "2", "--mix", "0.5,0.02,0.05"],
-             r"async\s+\d+\s+\d+\s+\d+\.\d%"),
+            ("ray", ["--ray-minutes", "0.02", "--ray-populations", "4", "--ray-workers", "2",
+                     "--mix", "0.5,0.02,0.05"],
+             r"async\s+\d+\s+\d+\s+\d+\s+\d+\s+\d+\.\d%\s+\d+\.\d"),
             ("methods", ["--repeats", "1", "--evaluations", "3", "--workers", "1"],
              r"regularized\s+\d\.\d{4} \[")):
         out = runner.invoke(app, ["bench", "search", "--part", part, *common, *extra])

@@ -14,7 +14,7 @@ from __future__ import annotations
 import random
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from deap import tools
@@ -22,6 +22,7 @@ from deap import tools
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult, Status, finite_scores
 from metapg_gp.search.backends import Backend, SerialBackend
+from metapg_gp.search.busy import record_interval, utilization
 from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.keys import key_fingerprint
@@ -106,6 +107,7 @@ class _Counts:
     hurdle: int = 0
     failed: int = 0
     cpu_s: float = 0.0
+    busy: list[tuple[float, float]] = field(default_factory=list)
 
     def add(self, o: Outcome) -> None:
         if o.source == "invalid":
@@ -115,6 +117,9 @@ class _Counts:
         else:
             self.evals += 1
             self.cpu_s += float(o.record.extra.get("cpu_s", o.record.wall_time))
+            interval = record_interval(o.record.extra)
+            if interval is not None:
+                self.busy.append(interval)
             if o.record.status is Status.HURDLE_FAILED:
                 self.hurdle += 1
             elif o.record.status.failed:
@@ -161,6 +166,7 @@ class Evolution:
         self.reference: EvalResult | None = None
         self._counts = _Counts()
         self._clock = time.monotonic()
+        self._row_start = time.time()
         self._stop = False
         self._known_digests: set[str] = set()
 
@@ -304,13 +310,15 @@ class Evolution:
         self.evaluations += c.evals
         now = time.monotonic()
         wall, self._clock = now - self._clock, now
+        row_start, self._row_start = self._row_start, time.time()
         workers = self.backend.workers_count
         record = {"gen": self.generation, "evals": c.evals, "cache_hits": c.cache_hits,
                   "invalid": c.invalid, "hurdle": c.hurdle, "failed": c.failed,
                   "cpu_s": round(c.cpu_s, 3), "total_evals": self.evaluations,
                   "front": len(self.front), "hypervolume": round(self.front_hypervolume(), 6),
                   "wall_s": round(wall, 3),
-                  "utilization": round(c.cpu_s / (wall * workers), 4) if wall > 0 else None,
+                  "utilization": round(utilization(c.busy, row_start, self._row_start,
+                                                   workers), 4) if wall > 0 else None,
                   **self._stats()}
         self.logbook.record(**record)
         for cb in self.callbacks:

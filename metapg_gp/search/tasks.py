@@ -130,8 +130,12 @@ def _takes_fingerprint(path: str) -> bool:
 
 
 def run_task(task: EvalTask) -> EvalResult:
-    """Run one evaluation; never raises (errors become an ``error`` record)."""
-    start, cpu = time.perf_counter(), time.process_time()
+    """Run one evaluation; never raises (errors become an ``error`` record).
+
+    The record's ``extra`` gets ``cpu_s`` (the worker's CPU-seconds, unless the evaluator set
+    it) and ``busy``: ``[start, end]`` wall-clock seconds (:mod:`metapg_gp.search.busy`).
+    """
+    start, cpu, began = time.perf_counter(), time.process_time(), time.time()
     try:
         graph = LossGraph.from_json(task.graph_json)
         options = dict(task.options)
@@ -147,10 +151,12 @@ def run_task(task: EvalTask) -> EvalResult:
                                   seeds=list(task.seeds), budget=task.budget,
                                   kappa=_kappa(task.options),
                                   wall_time=time.perf_counter() - start,
-                                  extra={"traceback": traceback.format_exc(limit=8)})
+                                  extra={"traceback": traceback.format_exc(limit=8),
+                                         "busy": [began, time.time()]})
     if not record.wall_time:
         record.wall_time = time.perf_counter() - start
     record.extra.setdefault("cpu_s", time.process_time() - cpu)  # all threads of the worker
+    record.extra["busy"] = [began, time.time()]
     return record
 
 
