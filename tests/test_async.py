@@ -145,19 +145,20 @@ def test_remutation_avoids_fingerprints_in_the_population(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """With ``remutate`` tries, a mutant whose fingerprint is in the population is drawn
     again while tries remain (neutral mutations of inactive padding are common), then kept."""
-    import metapg_gp.search.loop as loop_module  # the mutation the loss search draws from
+    from metapg_gp.search.loop import as_individual
 
     evo = Evolution(config(schedule="generational", generations=0, remutate=3))
     evo.run()
     population = {ind.key.split("|", 1)[0] for ind in evo.population}
-    real = loop_module.mutate
+    real = evo._mutant  # the mutation the loss search draws from
     calls = {"n": 0, "forced": 0}
 
-    def counted(graph, rng, **kw):  # type: ignore[no-untyped-def]
+    def counted(parent):  # type: ignore[no-untyped-def]
         calls["n"] += 1
-        return graph if calls["n"] <= calls["forced"] else real(graph, rng, **kw)
+        return (as_individual(evo.Individual, parent) if calls["n"] <= calls["forced"]
+                else real(parent))
 
-    monkeypatch.setattr(loop_module, "mutate", counted)
+    monkeypatch.setattr(evo, "_mutant", counted)
     fresh = 0
     for parent in evo.population * 5:
         evo._known_digests = set(population)

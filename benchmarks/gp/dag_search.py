@@ -18,6 +18,7 @@ repeated offspring) addresses the same collapse in the loss search.
 
 from __future__ import annotations
 
+import functools
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ from metapg_gp.search.loop import (
     random_population,
     union,
 )
-from metapg_gp.search.nsga import deap_classes
+from metapg_gp.search.nsga import deap_classes, tournament
 from primitives.symbolic import LANGUAGE
 
 from .evaluations import Evaluations, fitness_error
@@ -48,11 +49,16 @@ class DagSettings:
             population is 100).
         max_size: Nodes per graph, the 2 inputs and the output included.
         dedup: One individual per expression in ``P ∪ Q`` before selection (see above).
+        mutation: ``paper`` (App. B) or ``active`` (steps until the active part changes,
+            Goldman & Punch 2013; :func:`metapg_gp.genome.mutation.active_mutation`).
+        tournament: Entrants per parent tournament (2: the paper's binary tournament).
     """
 
     population: int = 100
     max_size: int = 16
     dedup: bool = False
+    mutation: str = "paper"
+    tournament: int = 2
 
 
 def expression_key(graph: LossGraph, evals: Evaluations) -> int:
@@ -102,7 +108,8 @@ def run_dag(evals: Evaluations, settings: DagSettings, seed: int) -> int:
 
     mu = settings.population
     loop: NSGA2Loop[Any] = NSGA2Loop(
-        mu=mu, evaluate=evaluate, mutate=graph_mutation(individual, rng), rng=rng,
+        mu=mu, evaluate=evaluate, mutate=graph_mutation(individual, rng, settings.mutation),
+        rng=rng, parents=functools.partial(tournament, rng=rng, size=settings.tournament),
         pool=distinct_pool(key, mu) if settings.dedup else union)
     start = random_population(mu, rng, individual, language=LANGUAGE, size=settings.max_size)
     result = loop.run(start, stop=lambda: evals.done)

@@ -12,6 +12,10 @@ Run: ``python benchmarks/bench_gp.py`` or ``metapg bench gp`` (``--runs 2 --budg
     it (``dag_search.py``);
   - ``dag-dedup``: the same with one individual per expression in P ∪ Q before selection (a
     variant of this benchmark, to show where ``dag`` stalls);
+  - ``dag-cgp``: the operators of Cartesian GP practice that the library offers
+    (``EvolutionConfig(mutation="active", selection="distinct")``): active mutation
+    (Goldman & Punch 2013) and one individual per expression, offspring first (neutral drift),
+    with a tournament of ``dag_tournament``;
   - ``tree``: DEAP's tree GP with Koza's settings on the same operations (``tree_search.py``).
 - an evaluation is the first time a run scores an expression; repeats (the same expression,
   hash-consed, for both methods alike) are answered from a cache and not counted
@@ -47,7 +51,7 @@ from .evaluations import Evaluations
 from .problems import NAMES, Problem, make_problem
 from .tree_search import TreeSettings, run_tree
 
-METHODS = ("dag", "dag-dedup", "tree")
+METHODS = ("dag", "dag-dedup", "dag-cgp", "tree")
 RMSE_FLOOR = 1e-12  # exact solutions plot here (their RMSE is rounding noise)
 
 
@@ -62,7 +66,7 @@ class Args:
     functions: str = "all"
     """comma-separated names, or all"""
     methods: str = "dag,dag-dedup,tree"
-    """comma-separated: dag, dag-dedup, tree"""
+    """comma-separated: dag, dag-dedup, dag-cgp, tree"""
     seed: int = 0
     """run k uses seed + k (both methods)"""
     hit: float = 0.01
@@ -70,6 +74,8 @@ class Args:
     dag_population: int = 100
     dag_size: int = 16
     """nodes per graph, inputs and output included"""
+    dag_tournament: int = 2
+    """entrants per parent tournament of the dag-cgp method"""
     tree_population: int = 500
     max_candidates: int = 5
     """stop a run after this many candidates per unit of budget (a population of clones)"""
@@ -119,7 +125,7 @@ def run_one(problem: Problem, method: str, seed: int, args: Args) -> RunResult:
 
     Args:
         problem: The target.
-        method: ``dag``, ``dag-dedup`` or ``tree``.
+        method: ``dag``, ``dag-dedup``, ``dag-cgp`` or ``tree``.
         seed: The run's seed.
         args: Budget and settings.
     """
@@ -128,9 +134,11 @@ def run_one(problem: Problem, method: str, seed: int, args: Args) -> RunResult:
     if method == "tree":
         distinct = run_tree(evals, TreeSettings(population=args.tree_population), seed)
     else:
-        distinct = run_dag(evals, DagSettings(population=args.dag_population,
-                                              max_size=args.dag_size,
-                                              dedup=method == "dag-dedup"), seed)
+        cgp = method == "dag-cgp"
+        distinct = run_dag(evals, DagSettings(
+            population=args.dag_population, max_size=args.dag_size,
+            dedup=method in ("dag-dedup", "dag-cgp"), mutation="active" if cgp else "paper",
+            tournament=args.dag_tournament if cgp else 2), seed)
     return RunResult(problem.name, method, seed, evals.success_at is not None, evals.success_at,
                      evals.best.rmse, evals.best.max_abs, evals.evaluations, evals.candidates,
                      time.perf_counter() - wall, time.process_time() - cpu, distinct,
@@ -226,6 +234,7 @@ def plot(summaries: Sequence[Summary], path: Path) -> None:
     width = 0.8 / len(methods)
     label = {"dag": "DAG genome + NSGA-II (MetaPG, Alg. 1)",
              "dag-dedup": "DAG genome + NSGA-II, one per expression",
+             "dag-cgp": "DAG genome + NSGA-II, active mutation, one per expression",
              "tree": "DEAP tree GP (Koza)"}
     for k, method in enumerate(methods):
         xs = [i + (k - (len(methods) - 1) / 2) * width for i in range(len(functions))]

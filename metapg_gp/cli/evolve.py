@@ -67,6 +67,14 @@ def evolve_cmd(
     remutate: int = typer.Option(None, "--remutate",
                                  help="Re-mutate offspring already in the population up to N "
                                       "times."),
+    mutation: str = typer.Option(None, "--mutation",
+                                 help="paper (App. B) or active (until the active part "
+                                      "changes)."),
+    selection: str = typer.Option(None, "--selection",
+                                  help="paper (selNSGA2 on P+Q) or distinct (one per "
+                                       "fingerprint, offspring first)."),
+    tournament: int = typer.Option(None, "--tournament",
+                                   help="Entrants per parent tournament (paper: 2)."),
     hurdle_env: str = typer.Option(None, "--hurdle-env", help="Env of the hurdle."),
     backend: str = typer.Option("process", "--backend", help=BACKEND_HELP),
     workers: int = typer.Option(None, "--workers", help=WORKERS_HELP),
@@ -95,10 +103,12 @@ def evolve_cmd(
     at_least(max_evaluations, 1, "--max-evaluations")
     at_least(threads, 1, "--threads")
     at_least(remutate, 0, "--remutate")
+    at_least(tournament, 1, "--tournament")
     config = resolve_config(preset, seeds=seeds, toml=config_file, overrides={
         "seed": seed, "env": env, "budget": budget, "protocol": protocol, "kappa": kappa,
         "objectives": _objectives(objectives), "device": device, "threads": threads,
-        "schedule": schedule, "remutate": remutate, "hurdle_env": hurdle_env,
+        "schedule": schedule, "remutate": remutate, "mutation": mutation,
+        "selection": selection, "tournament": tournament, "hurdle_env": hurdle_env,
         "generations": generations, "population": population,
         "max_evaluations": max_evaluations, "evaluator": evaluator,
         "cache_from": tuple(cache_from) if cache_from else None})

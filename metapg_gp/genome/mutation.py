@@ -5,11 +5,18 @@ with probabilities 1/2, 1/4, 1/8, 1/16, 1/16 by random ops with type-valid argum
 mutation re-points one argument of one node (operation or output) to another earlier node of
 the same kind. A mutant must be consistent; the random choices are retried (bounded) and the
 parent is returned unchanged when no consistent mutant is found.
+
+:func:`active_mutation` is the Cartesian GP practice (Goldman & Punch 2013, "Length bias and
+search limitations in Cartesian genetic programming", the *single* strategy): one-node and
+one-edge steps are applied until one changes the active part of the graph, so that no
+offspring is a clone of its parent's expression because it only touched inactive nodes;
+the inactive changes made on the way are kept (neutral genetic drift).
 """
 
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from metapg_gp.genome.graph import LossGraph, Node
@@ -75,3 +82,54 @@ def mutate_with_plan(graph: LossGraph, rng: random.Random, plan: MutationPlan, *
 def mutate(graph: LossGraph, rng: random.Random, *, max_tries: int = 100) -> LossGraph:
     """One App. B mutation of ``graph`` (a new graph; ``graph`` is not modified)."""
     return mutate_with_plan(graph, rng, sample_plan(rng), max_tries=max_tries)
+
+
+def active_part(graph: LossGraph) -> tuple[tuple[int, Node], ...]:
+    """The nodes the outputs reach, with their positions, and the output nodes: two graphs
+    with the same active part compute the same losses whatever their inactive nodes are."""
+    keep = sorted(graph.active() | set(graph.output_indices.values()))
+    return tuple((i, graph.nodes[i]) for i in keep)
+
+
+def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | None = None,
+                    max_tries: int = 100) -> LossGraph:
+    """Mutate ``graph`` until its active part changes (Goldman & Punch 2013, "single").
+
+    Each step is a consistent App. B mutation of the smallest size: one node replaced (with
+    probability :data:`NODE_MUTATION_PROB`) or one edge re-pointed. Steps accumulate; the
+    first mutant whose :func:`active_part` differs from ``graph``'s is returned.
+
+    Args:
+        graph: The parent (not modified).
+        rng: The random source.
+        max_steps: Steps before giving up (default: 4 x the number of nodes); the last
+            consistent mutant is then returned (its active part equal to the parent's).
+        max_tries: Draws per step until it is consistent (as :func:`mutate_with_plan`).
+    """
+    before = active_part(graph)
+    child = graph
+    for _ in range(max_steps if max_steps is not None else 4 * len(graph)):
+        step = mutate_with_plan(child, rng, MutationPlan(
+            "node" if rng.random() < NODE_MUTATION_PROB else "edge", 1), max_tries=max_tries)
+        child = step
+        if active_part(child) != before:
+            return child
+    return child
+
+
+MUTATIONS = ("paper", "active")
+"""Mutation operators by name: ``paper`` (:func:`mutate`, App. B) and ``active``
+(:func:`active_mutation`)."""
+
+
+def get_mutation(name: str) -> Callable[[LossGraph, random.Random], LossGraph]:
+    """The mutation operator called ``name`` (one of :data:`MUTATIONS`).
+
+    Raises:
+        ValueError: for another name.
+    """
+    if name == "paper":
+        return mutate
+    if name == "active":
+        return active_mutation
+    raise ValueError(f"unknown mutation {name!r}; choose from {', '.join(MUTATIONS)}")

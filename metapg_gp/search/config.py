@@ -16,12 +16,14 @@ from typing import Any
 
 from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, MAX_GRAPH_SIZE
+from metapg_gp.genome.mutation import MUTATIONS
 from metapg_gp.search.tasks import DEFAULT_EVALUATOR, EvalSpec
 
 SURROGATE_EVALUATOR = "metapg_gp.scoring.surrogate:evaluate"
 DEFAULT_OBJECTIVES: tuple[tuple[str, float], ...] = (("f_perf_adj", 1.0), ("f_gen_adj", 1.0))
 VALIDATION_SEED_BASE, TEST_SEED_BASE = 1000, 2000
 SCHEDULES = ("generational", "async")
+SELECTIONS = ("paper", "distinct")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,6 +55,12 @@ class EvolutionConfig:
         schedule: ``generational`` (the paper's Algorithm 1) or ``async`` (steady state).
         remutate: Re-mutate an offspring whose fingerprint is already in the population up
             to this many times (0: never; diversity, see ``search.evolve``).
+        mutation: ``paper`` (App. B) or ``active`` (mutate until the active part changes,
+            Goldman & Punch 2013; :mod:`metapg_gp.genome.mutation`).
+        selection: ``paper`` (``selNSGA2`` on P ∪ Q, Algorithm 1) or ``distinct`` (one
+            individual per fingerprint, offspring first, so a neutral offspring takes its
+            parent's place: Miller's neutral drift; :func:`~metapg_gp.search.loop.distinct_pool`).
+        tournament: Entrants of each parent tournament (2: the paper's binary tournament).
     """
 
     env: str = "pendulum"
@@ -78,6 +86,9 @@ class EvolutionConfig:
     cache_from: tuple[str, ...] = ()
     schedule: str = "generational"
     remutate: int = 0
+    mutation: str = "paper"
+    selection: str = "paper"
+    tournament: int = 2
 
     def __post_init__(self) -> None:
         def bad(msg: str) -> ConfigError:
@@ -107,6 +118,14 @@ class EvolutionConfig:
                       f"{', '.join(SCHEDULES)}")
         if self.remutate < 0:
             raise bad(f"remutate must be >= 0, got {self.remutate}")
+        if self.mutation not in MUTATIONS:
+            raise bad(f"unknown mutation {self.mutation!r}; expected one of: "
+                      f"{', '.join(MUTATIONS)}")
+        if self.selection not in SELECTIONS:
+            raise bad(f"unknown selection {self.selection!r}; expected one of: "
+                      f"{', '.join(SELECTIONS)}")
+        if self.tournament < 1:
+            raise bad(f"tournament must be at least 1, got {self.tournament}")
         sets = [set(self.train_seeds), set(self.validation_seeds), set(self.test_seeds)]
         if not self.train_seeds or any(a & b for i, a in enumerate(sets) for b in sets[i + 1:]):
             raise bad("train, validation and test seed sets must be non-empty and disjoint "
@@ -205,8 +224,9 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 _INT_TUPLES = ("train_seeds", "validation_seeds", "test_seeds")
 _OPTIONAL_INT = ("generations", "max_evaluations")
 _OPTIONAL_STR = ("protocol", "preset", "hurdle_env")
-_INTS = ("population", "max_size", "seed", "threads", "remutate")
-_STRS = ("env", "budget", "warm_start", "evaluator", "device", "schedule")
+_INTS = ("population", "max_size", "seed", "threads", "remutate", "tournament")
+_STRS = ("env", "budget", "warm_start", "evaluator", "device", "schedule", "mutation",
+         "selection")
 
 
 def _is_int(x: Any) -> bool:

@@ -11,6 +11,7 @@ and progress are callbacks.
 
 from __future__ import annotations
 
+import functools
 import random
 import time
 from collections.abc import Sequence
@@ -29,7 +30,9 @@ from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import (
     NSGA2Loop,
     as_individual,
+    distinct_pool,
     graph_mutation,
+    union,
     warm_start_population,
 )
 from metapg_gp.search.nsga import (
@@ -38,6 +41,7 @@ from metapg_gp.search.nsga import (
     make_statistics,
     objective_values,
     rank_and_select,
+    tournament,
     with_instability,
 )
 from metapg_gp.search.store import (
@@ -126,6 +130,13 @@ class _Counts:
                 self.failed += 1
 
 
+def _identity(ind: Any) -> str:
+    """What makes two individuals the same for ``selection = "distinct"``: the fingerprint of
+    their evaluation key (equal losses up to the fingerprint's test, App. B "Hashing"); an
+    invalid graph is its own."""
+    return key_fingerprint(ind.key)
+
+
 # ---------------------------------------------------------------------------- the loop
 class Evolution:
     """One MetaPG meta-training run (Algorithm 1): the generational schedule.
@@ -151,9 +162,12 @@ class Evolution:
         self.backend = backend if backend is not None else SerialBackend()
         self.Individual = deap_classes([w for _, w in config.objectives])
         self.rng = random.Random(config.seed)
-        self._mutant = graph_mutation(self.Individual, self.rng)
+        self._mutant = graph_mutation(self.Individual, self.rng, config.mutation)
         self.loop: NSGA2Loop[Any] = NSGA2Loop(
             mu=config.population, evaluate=self.evaluate, mutate=self._mutate, rng=self.rng,
+            parents=functools.partial(tournament, rng=self.rng, size=config.tournament),
+            pool=(distinct_pool(_identity, config.population) if config.selection == "distinct"
+                  else union),
             on_generation=[lambda _: self._end_generation()])
         self.evaluation = CachedEvaluation(config.eval_spec(), store=self.store,
                                            map=self.backend.map, cache_from=config.cache_from)

@@ -33,7 +33,7 @@ from typing import Any, Generic, Protocol, TypeVar
 from deap import base, tools
 
 from metapg_gp.genome.graph import LossGraph
-from metapg_gp.genome.mutation import mutate
+from metapg_gp.genome.mutation import get_mutation
 from metapg_gp.genome.sampling import pad, random_graph
 from metapg_gp.search.nsga import assign_rank_crowding, binary_tournament, rank_and_select
 
@@ -95,14 +95,19 @@ def random_population(n: int, rng: random.Random, individual: type, *, language:
 
 
 # ---------------------------------------------------------------------------- variation
-def graph_mutation(individual: type, rng: random.Random) -> Callable[[Any], Any]:
-    """The App. B mutation of a :class:`LossGraph` individual: a consistent mutant, or a fresh
-    copy of the parent when none was found, always a new ``individual`` (invalid fitness).
+def graph_mutation(individual: type, rng: random.Random, operator: str = "paper"
+                   ) -> Callable[[Any], Any]:
+    """A mutation of a :class:`LossGraph` individual: a consistent mutant, or a fresh copy
+    of the parent when none was found, always a new ``individual`` (invalid fitness).
 
     Args:
         individual: The individual class.
         rng: The run's random source.
+        operator: ``paper`` (App. B) or ``active`` (until the active part changes); see
+            :func:`metapg_gp.genome.mutation.get_mutation`.
     """
+    mutate = get_mutation(operator)
+
     def mutant(parent: Any) -> Any:
         child = mutate(parent, rng)
         if child is parent or not isinstance(child, individual):

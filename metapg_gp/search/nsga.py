@@ -160,6 +160,31 @@ def binary_tournament(individuals: Sequence[Any], k: int, rng: random.Random) ->
     return chosen
 
 
+def tournament(individuals: Sequence[Any], k: int, rng: random.Random, size: int = 2
+               ) -> list[Any]:
+    """``k`` crowded-comparison tournaments of ``size`` (Deb et al. 2002: lower rank, then
+    larger crowding distance); ``size`` 2 is :func:`binary_tournament`, draw for draw.
+
+    Args:
+        individuals: A population with ``fitness.rank`` and ``fitness.crowding_dist``.
+        k: Number of parents.
+        rng: The run's random source.
+        size: Entrants per tournament (drawn without replacement; capped at the population).
+    """
+    if size == 2:
+        return binary_tournament(individuals, k, rng)
+    if size < 1:
+        raise ValueError(f"tournament size must be at least 1, got {size}")
+    pool = list(individuals)
+    chosen = []
+    for _ in range(k):
+        entrants = rng.sample(pool, min(size, len(pool)))
+        best = min((e.fitness.rank, -e.fitness.crowding_dist) for e in entrants)
+        ties = [e for e in entrants if (e.fitness.rank, -e.fitness.crowding_dist) == best]
+        chosen.append(ties[0] if len(ties) == 1 else rng.choice(ties))
+    return chosen
+
+
 def make_statistics(objectives: Sequence[tuple[str, float]]) -> tools.Statistics:
     """Per-objective best and mean over the living individuals (logbook columns)."""
     stats = tools.Statistics(key=lambda ind: ind.fitness.values)

@@ -7,7 +7,9 @@ and on a cluster evaluations differ tenfold (a hurdle rejection takes seconds, a
 evaluation minutes), so workers idle at the barrier. Here no worker waits: whenever one
 finishes, its result joins the population, ``selNSGA2`` trims the population back to its
 size (rank and crowding), and the freed worker gets a new offspring: a binary tournament on
-(rank, crowding distance) and the App. B mutation. Offspring the cache answers (or the
+(rank, crowding distance) and the App. B mutation (the config's ``tournament``, ``mutation``
+and ``selection`` apply as in the generational loop: with ``distinct`` a finished offspring
+takes the place of a member with its fingerprint). Offspring the cache answers (or the
 consistency check rejects) join at once without a worker.
 
 A "generation" of the logbook is every ``population`` finished offspring; the first one
@@ -31,7 +33,7 @@ from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
 from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import as_individual
-from metapg_gp.search.nsga import assign_rank_crowding, binary_tournament, rank_and_select
+from metapg_gp.search.nsga import assign_rank_crowding, rank_and_select
 from metapg_gp.search.store import Member, RunStore, StoreError
 from metapg_gp.search.tasks import crashed
 
@@ -93,7 +95,7 @@ class AsyncEvolution(Evolution):
         while len(self._order) < self.workers and not self.done():
             self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
                 key_fingerprint(p.key) for _, p in self._inflight.values()}
-            parent = binary_tournament(self.population, 1, self.rng)[0]
+            parent = self.loop.parents(self.population, 1)[0]
             child = self._mutate(parent)
             prepared = self.evaluation.prepare(child, generation=self.filling)
             if isinstance(prepared, Pending):
@@ -123,7 +125,8 @@ class AsyncEvolution(Evolution):
         self._on_item(outcome)
         if self.usable(child):
             self.front.update([child])
-        self.population = rank_and_select(self.population + [child], self.config.population)
+        self.population = rank_and_select(self.loop.pool(self.population, [child]),
+                                          self.config.population)
         assign_rank_crowding(self.population)
         self.completed += 1
         if self.completed % self.config.population == 0:
