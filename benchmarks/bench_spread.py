@@ -2,7 +2,7 @@
 
 # what is measured
 The warm-start SAC graph evaluated at a budget (default ``quick``, the quick evolution's
-fitness, no hurdle) on ``env`` in several *contexts*: each seed set of ``--seed-sets`` (the
+fitness, no hurdle, no CPU-time limit) on ``env`` in several *contexts*: each seed set of ``--seed-sets`` (the
 seeds are trained together in one lockstep batch) with each thread count of ``--threads``.
 Each context's record gives f_perf_adj, f_gen_adj and every seed's raw f_perf / f_gen. Printed:
 
@@ -56,10 +56,13 @@ class Args:
 
 
 def _context(args: Args, seeds: list[int], threads: int) -> dict[str, Any]:
+    from metapg_gp.scoring.budgets import get_budget
     from metapg_gp.scoring.evaluate import evaluate
 
+    # no CPU-time limit: several threads on a busy machine spin, and the limit counts that
+    budget = dataclasses.replace(get_budget(args.budget), cpu_s_per_seed_step=None)
     start = time.process_time()
-    rec = evaluate(args.loss, args.env, seeds, args.budget, hurdle=False, threads=threads)
+    rec = evaluate(args.loss, args.env, seeds, budget, hurdle=False, threads=threads)
     if rec.status.failed:
         raise SystemExit(f"{args.loss} on seeds {seeds}: {rec.status.value}: {rec.error}")
     return {"seeds": seeds, "threads": threads, "f_perf_adj": rec.scores["f_perf_adj"],
