@@ -2,8 +2,9 @@
 
 # what is measured
 The warm-start SAC graph evaluated at a budget (default ``quick``, the quick evolution's
-fitness, no hurdle, no CPU-time limit) on ``env`` in several *contexts*: each seed set of ``--seed-sets`` (the
-seeds are trained together in one lockstep batch) with each thread count of ``--threads``.
+fitness, no hurdle, no CPU-time limit) on ``env`` in several *contexts*: each seed set of
+``--seed-sets`` (the seeds are trained together in one lockstep batch) with each thread count
+of ``--threads``.
 Each context's record gives f_perf_adj, f_gen_adj and every seed's raw f_perf / f_gen. Printed:
 
 - one row per context;

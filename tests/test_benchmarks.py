@@ -83,3 +83,23 @@ def test_bench_proxy_prints_the_rank_correlations(tmp_path) -> None:
     assert re.search(r"Spearman rho of f_perf_adj: -?\d\.\d{3}", out.output)
     assert re.search(r"Spearman rho of f_gen_adj: -?\d\.\d{3}", out.output)
     assert "mutant02" in out.output and (tmp_path / "proxy.png").exists()
+
+
+def test_bench_spread_prints_every_context_and_the_ranges(tmp_path, monkeypatch) -> None:
+    import metapg_gp.scoring.evaluate as evaluate_module
+    from metapg_gp.scoring import surrogate
+    from metapg_gp.zoo import get_loss
+
+    # the stand-in evaluator: the benchmark's bookkeeping, not RL training
+    monkeypatch.setattr(evaluate_module, "evaluate", lambda graph, env, seeds, budget, **kw:
+                        surrogate.evaluate(get_loss(graph), env, seeds, "quick", **kw))
+    out = runner.invoke(app, ["bench", "spread", "--seed-sets", "0", "0,1", "--threads", "1",
+                              "2", "--full-threads-for", "0,1", "--out", str(tmp_path)])
+    assert out.exit_code == 0, out.output
+    assert re.search(r"^0,1\s+2\s+\d\.\d{4}\s+\d\.\d{4}\s+\d\.\d{4} \d\.\d{4}$", out.output,
+                     re.M), out.output
+    assert re.search(r"seed 0: f_perf \[\d\.\d{4}, \d\.\d{4}\] range \d\.\d{4}", out.output)
+    assert "seed set 0,1 over threads 1, 2" in out.output
+    assert "bitwise the same record" in out.output
+    assert (tmp_path / "spread.json").exists() and "command: python benchmarks/bench_spread.py" \
+        in (tmp_path / "spread.txt").read_text()
