@@ -25,8 +25,10 @@ candidates per logbook row, i.e. per generation for the generational schedule.
   free core: on a loaded machine it, not the schedule, sets the rate.
 - ``methods``: on the quick Pendulum preset, NSGA-II (generational, the paper's), NSGA-II
   with ``--remutate`` (an offspring whose fingerprint is already in the population is mutated
-  again, up to ``remutate`` times), random search (independent App. B mutants of the padded
-  SAC warm start, no selection) and regularized evolution (Real et al. 2019, the
+  again, up to ``remutate`` times), NSGA-II with the operators of Cartesian GP practice
+  (``nsga2-cgp``: ``mutation="active"``, ``selection="distinct"``), random search
+  (independent App. B mutants of the padded SAC warm start, no selection) and regularized
+  evolution (Real et al. 2019, the
   predecessor's method, Co-Reyes et al. 2021: aging population, tournament of
   ``tournament`` on the sum of the two objectives, oldest removed; batched by
   ``population`` children), ``repeats`` runs each of ``evaluations`` trained evaluations:
@@ -248,8 +250,13 @@ def _method_classes() -> dict[str, type]:
             self.offspring = children
             self._end_generation()
 
-    return {"nsga2": Evolution, "nsga2-remutate": Evolution, "random": RandomSearch,
+    return {"nsga2": Evolution, "nsga2-remutate": Evolution, "nsga2-cgp": Evolution,
+            "random": RandomSearch,
             "regularized": RegularizedEvolution}
+
+
+_CGP = {"mutation": "active", "selection": "distinct"}
+"""The nsga2-cgp method's settings: the operators of Cartesian GP practice."""
 
 
 def bench_methods(args: Args) -> dict[str, Any]:
@@ -264,7 +271,8 @@ def bench_methods(args: Args) -> dict[str, Any]:
             cfg = _open_ended(get_preset("pendulum-quick"),
                 seed=args.seed + repeat, population=args.population,
                 max_evaluations=args.evaluations, evaluator=args.evaluator or None,
-                remutate=args.remutate if name == "nsga2-remutate" else 0)
+                remutate=args.remutate if name == "nsga2-remutate" else 0,
+                **(_CGP if name == "nsga2-cgp" else {}))
             random.seed(repeat)
             with ProcessBackend(args.workers) as backend:
                 res = _run(cfg, backend, kind=cls)
