@@ -146,11 +146,13 @@ def _summary(res: dict[str, Any], window_s: float) -> dict[str, Any]:
     inside, and the trained evaluations per logbook row (per generation for the generational
     schedule, per ``population`` completions for the asynchronous one)."""
     from metapg_gp.search.busy import utilization
+    from metapg_gp.status import Status
 
     start, end = res["began"], res["began"] + window_s
     done = [e for e in res["evaluations"] if e["busy"][1] <= end]
-    hurdle = sum(e["status"] == "hurdle_failed" for e in done)
-    failed = sum(e["status"] not in ("ok", "hurdle_failed") for e in done)
+    hurdle = sum(e["status"] == Status.HURDLE_FAILED.value for e in done)
+    failed = sum(e["status"] not in (Status.OK.value, Status.HURDLE_FAILED.value)
+                 for e in done)
     elapsed, hv, rows = 0.0, 0.0, []
     for r in res["log"]:
         elapsed += r["wall_s"]

@@ -109,9 +109,8 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
     before = active_part(graph)
     child = graph
     for _ in range(max_steps if max_steps is not None else 4 * len(graph)):
-        step = mutate_with_plan(child, rng, MutationPlan(
+        child = mutate_with_plan(child, rng, MutationPlan(
             "node" if rng.random() < NODE_MUTATION_PROB else "edge", 1), max_tries=max_tries)
-        child = step
         if active_part(child) != before:
             return child
     return child
