@@ -15,17 +15,18 @@ import functools
 import random
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from deap import tools
 
 from metapg_gp.genome.graph import LossGraph
-from metapg_gp.scoring.records import EvalResult, Status, finite_scores
+from metapg_gp.scoring.records import EvalResult, finite_scores
 from metapg_gp.search.backends import Backend, SerialBackend
-from metapg_gp.search.busy import record_interval, utilization
+from metapg_gp.search.busy import utilization
 from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
+from metapg_gp.search.counts import LOG_COUNTS, Counts, count_of
 from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import (
     NSGA2Loop,
@@ -51,9 +52,6 @@ from metapg_gp.search.store import (
     rng_state_from_json,
     rng_state_to_json,
 )
-
-LOG_COUNTS = ("gen", "evals", "cache_hits", "invalid", "hurdle", "failed", "cpu_s",
-              "total_evals", "front", "hypervolume", "wall_s", "utilization")
 
 
 # ---------------------------------------------------------------------------- callbacks
@@ -87,7 +85,7 @@ class StoreCheckpoint(Callback):
         evo.store.save_generation(
             evo.generation,
             {"population": _members(evo.population), "offspring": _members(evo.offspring),
-             "front": _members(evo.front)},
+             "front": _members(evo.front), **evo.checkpoint_roles()},
             rng_state_to_json(evo.rng.getstate()), record)
 
 
@@ -101,33 +99,6 @@ class EvolutionResult:
     logbook: tools.Logbook
     generation: int
     evaluations: int
-
-
-@dataclass
-class _Counts:
-    evals: int = 0
-    cache_hits: int = 0
-    invalid: int = 0
-    hurdle: int = 0
-    failed: int = 0
-    cpu_s: float = 0.0
-    busy: list[tuple[float, float]] = field(default_factory=list)
-
-    def add(self, o: Outcome) -> None:
-        if o.source == "invalid":
-            self.invalid += 1
-        elif o.source == "cache":
-            self.cache_hits += 1
-        else:
-            self.evals += 1
-            self.cpu_s += float(o.record.extra.get("cpu_s", o.record.wall_time))
-            interval = record_interval(o.record.extra)
-            if interval is not None:
-                self.busy.append(interval)
-            if o.record.status is Status.HURDLE_FAILED:
-                self.hurdle += 1
-            elif o.record.status.failed:
-                self.failed += 1
 
 
 def _identity(ind: Any) -> str:
@@ -178,7 +149,7 @@ class Evolution:
         self.callbacks: list[Callback] = [StoreCheckpoint(), *callbacks]
         self.evaluations = 0
         self.reference: EvalResult | None = None
-        self._counts = _Counts()
+        self._counts = Counts()
         self._clock = time.monotonic()
         self._row_start = time.time()
         self._stop = False
@@ -298,8 +269,13 @@ class Evolution:
                                    on_item=self._on_item)
         for ind, o in zip(individuals, outcomes, strict=True):
             self._assign(ind, o.key, o.record)
-            self._counts.add(o)
+            self._counts.add(o, self._rung(o))
         self.front.update([ind for ind in individuals if self.usable(ind)])
+
+    def _rung(self, outcome: Outcome) -> int | None:
+        """The fidelity rung of an outcome (None: no ladder; docs/design.md "Fidelity
+        ladder")."""
+        return None
 
     def usable(self, ind: Any) -> bool:
         """OK with finite objective scores: the only individuals a front may hold."""
@@ -320,7 +296,7 @@ class Evolution:
                            [w for _, w in self.config.objectives])
 
     def _end_generation(self) -> None:
-        c, self._counts = self._counts, _Counts()
+        c, self._counts = self._counts, Counts()
         self.evaluations += c.evals
         now = time.monotonic()
         wall, self._clock = now - self._clock, now
@@ -333,10 +309,18 @@ class Evolution:
                   "wall_s": round(wall, 3),
                   "utilization": round(utilization(c.busy, row_start, self._row_start,
                                                    workers), 4) if wall > 0 else None,
-                  **self._stats()}
+                  **self._more_counts(c), **self._stats()}
         self.logbook.record(**record)
         for cb in self.callbacks:
             cb.on_generation(self, record)
+
+    def _more_counts(self, counts: Counts) -> dict[str, Any]:
+        """Logbook fields a schedule adds to a row's counts (none here)."""
+        return {}
+
+    def checkpoint_roles(self) -> dict[str, list[Member]]:
+        """Members a schedule checkpoints besides population, offspring and front (none)."""
+        return {}
 
     def _scored(self) -> list[Any]:
         """The individuals with a fitness that the logbook's statistics describe."""
@@ -371,7 +355,7 @@ class Evolution:
             raise StoreError(f"{self.store.path}: generation {g} has no RNG state")
         for row in self.store.logbook():
             self.logbook.record(**row)
-        self.evaluations = sum(_count(row, "evals") for row in self.store.logbook())
+        self.evaluations = sum(count_of(row, "evals") for row in self.store.logbook())
         self._restored(g)
 
     def _restored(self, g: int) -> None:
@@ -395,11 +379,3 @@ class Evolution:
         ind = as_individual(self.Individual, LossGraph.from_json(member.graph_json))
         self._assign(ind, member.key, stored.record)
         return ind
-
-
-def _count(row: dict[str, Any], name: str) -> int:
-    """A count of a stored logbook row (0 when absent); StoreError when it is not a number."""
-    v = row.get(name, 0)
-    if not isinstance(v, (int, float)) or isinstance(v, bool):
-        raise StoreError(f"malformed logbook row: {name!r} is {v!r}")
-    return int(v)

@@ -1,23 +1,9 @@
-"""The schedules of a run: the table that picks a config's loop (:data:`LOOPS`), and the
-asynchronous steady-state NSGA-II (``metapg evolve --schedule async``; docs/design.md
-"Asynchronous schedule").
+"""The schedules of a run: the table that picks a config's loop (:data:`LOOPS`), and resuming
+or opening a stored run with its own loop (docs/design.md "Asynchronous schedule", "Fidelity
+ladder").
 
-The paper's Algorithm 1 is generational: every generation waits for its slowest evaluation,
-and on a cluster evaluations differ tenfold (a hurdle rejection takes seconds, a full
-evaluation minutes), so workers idle at the barrier. Here no worker waits: whenever one
-finishes, its result joins the population, ``selNSGA2`` trims the population back to its
-size (rank and crowding), and the freed worker gets a new offspring: a binary tournament on
-(rank, crowding distance) and the App. B mutation (the config's ``tournament``, ``mutation``
-and ``selection`` apply as in the generational loop: with ``distinct`` a finished offspring
-takes the place of a member with its fingerprint). Offspring the cache answers (or the
-consistency check rejects) join at once without a worker.
-
-A "generation" of the logbook is every ``population`` finished offspring; the first one
-also holds the padded warm-start population, as the generational schedule's generation 0.
-At each generation boundary the population, the offspring in flight (in submission order),
-the front and the RNG state are checkpointed; a resumed run replays from there, finished
-evaluations come back from the run store, so nothing finished is lost, and on the serial
-backend (results in submission order) the resumed run equals an uninterrupted one.
+``generational`` is the paper's Algorithm 1 (:class:`~metapg_gp.search.evolve.Evolution`),
+and ``async`` the steady-state NSGA-II (:class:`~metapg_gp.search.steady.AsyncEvolution`).
 """
 
 from __future__ import annotations
@@ -26,147 +12,11 @@ from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 from typing import Any
 
-from metapg_gp.genome.graph import LossGraph
 from metapg_gp.search.backends import Backend
-from metapg_gp.search.cache import Outcome, Pending
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
-from metapg_gp.search.keys import key_fingerprint
-from metapg_gp.search.loop import as_individual
-from metapg_gp.search.nsga import assign_rank_crowding, rank_and_select
-from metapg_gp.search.store import Member, RunStore, StoreError
-from metapg_gp.search.tasks import crashed
-
-
-class AsyncEvolution(Evolution):
-    """Steady-state NSGA-II over the same config, store, backends and callbacks."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.completed = 0  # finished offspring, warm-start population excluded
-        self._inflight: dict[int, tuple[Any, Pending]] = {}
-        self._ready: list[tuple[int, Any, Outcome]] = []  # known on resume, in ticket order
-        self._order: list[int] = []  # in-flight tickets in submission order
-        self._pool: Any = None
-        self._to_resubmit: list[Member] = []
-
-    # --------------------------------------------------------------------- template
-    def _begin(self) -> None:
-        self._pool = self.backend.pool(self.evaluation.evaluate, on_error=crashed)
-        super()._begin()
-
-    def step(self) -> None:
-        """Fill the free workers, then take the next finished offspring (nothing is in
-        flight only when the budget was met by cache answers)."""
-        self._fill()
-        if self._order:
-            self._finish_next()
-
-    def _wind_down(self) -> None:
-        """Let the offspring in flight finish (their results join the population)."""
-        while self._order:
-            self._finish_next()
-
-    @property
-    def workers(self) -> int:
-        return self.backend.workers_count
-
-    @property
-    def filling(self) -> int:
-        """The generation whose offspring are being produced now."""
-        return self.completed // self.config.population
-
-    def done(self) -> bool:
-        c = self.config
-        return (self._stop or (c.generations is not None and self.filling > c.generations)
-                or (c.max_evaluations is not None and self.evaluations + self._counts.evals
-                    >= c.max_evaluations))
-
-    def _initialize(self) -> None:
-        """The padded warm-start population, evaluated and ranked (the first generation's
-        part of it)."""
-        self.population = self._warm_population()
-        self.evaluate(self.population)
-        assign_rank_crowding(self.population)
-
-    # --------------------------------------------------------------------- offspring
-    def _fill(self) -> None:
-        """Give every free worker an offspring; cache answers and rejections join at once."""
-        while len(self._order) < self.workers and not self.done():
-            self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
-                key_fingerprint(p.key) for _, p in self._inflight.values()}
-            parent = self.loop.parents(self.population, 1)[0]
-            child = self._mutate(parent)
-            prepared = self.evaluation.prepare(child, generation=self.filling)
-            if isinstance(prepared, Pending):
-                child.key = prepared.key
-                ticket = self._pool.submit(prepared.task)
-                self._inflight[ticket] = (child, prepared)
-                self._order.append(ticket)
-            else:
-                self._complete(child, prepared)
-
-    def _finish_next(self) -> None:
-        if self._ready and self._ready[0][0] == self._order[0]:
-            ticket, child, outcome = self._ready.pop(0)
-        else:
-            ticket, record = self._pool.next_done()
-            child, pending = self._inflight.pop(ticket)
-            outcome = self.evaluation.commit(pending, record)
-        self._order.remove(ticket)
-        self._complete(child, outcome)
-
-    def _complete(self, child: Any, outcome: Outcome) -> None:
-        """A finished offspring joins; selNSGA2 trims the population; a generation ends
-        every ``population`` offspring."""
-        self._assign(child, outcome.key, outcome.record)
-        self._counts.add(outcome)
-        self.evaluation.count(outcome)
-        self._on_item(outcome)
-        if self.usable(child):
-            self.front.update([child])
-        self.population = rank_and_select(self.loop.pool(self.population, [child]),
-                                          self.config.population)
-        assign_rank_crowding(self.population)
-        self.completed += 1
-        if self.completed % self.config.population == 0:
-            self.generation = self.completed // self.config.population - 1
-            self.offspring = [self._inflight[t][0] for t in self._order if t in self._inflight]
-            self.offspring += [c for _, c, _ in self._ready]
-            self._end_generation()
-
-    def _scored(self) -> list[Any]:
-        return list(self.population)  # offspring in flight have no fitness yet
-
-    @property
-    def final_population(self) -> list[Any]:
-        """The population (offspring in flight have no fitness yet)."""
-        return list(self.population)
-
-    # --------------------------------------------------------------------- resume
-    def _restored(self, g: int) -> None:
-        """The offspring that were in flight at checkpoint ``g`` (role ``offspring``), to be
-        resubmitted in their order by :meth:`_continue`."""
-        assign_rank_crowding(self.population)
-        self.completed = (g + 1) * self.config.population
-        self._to_resubmit = self.store.members(g, "offspring")
-
-    def _continue(self) -> None:
-        """The checkpoint's offspring in flight, in order: those the store now answers are
-        ready at once (returned before any later result); the others run again."""
-        for member in self._to_resubmit:
-            child = as_individual(self.Individual, LossGraph.from_json(member.graph_json))
-            prepared = self.evaluation.prepare(child, generation=self.filling)
-            if isinstance(prepared, Pending):
-                child.key = prepared.key
-                ticket = self._pool.submit(prepared.task)
-                self._inflight[ticket] = (child, prepared)
-            else:
-                ticket = -(len(self._order) + 1)  # known already: no worker needed
-                self._ready.append((ticket, child, prepared))
-            self._order.append(ticket)
-        self._to_resubmit = []
-
+from metapg_gp.search.steady import AsyncEvolution
+from metapg_gp.search.store import RunStore, StoreError
 
 # ---------------------------------------------------------------------------- the table
 LOOPS: Mapping[str, type[Evolution]] = MappingProxyType(
@@ -213,3 +63,7 @@ def open_run(store: RunStore) -> Evolution:
     evo = loop_class(config)(config, store=store)
     evo.restore(resumable=False)
     return evo
+
+
+__all__ = ["LOOPS", "AsyncEvolution", "loop_class", "open_run", "resume_run",
+           "stored_config"]

@@ -1,0 +1,201 @@
+"""The asynchronous steady-state NSGA-II (``metapg evolve --schedule async``; docs/design.md
+"Asynchronous schedule").
+
+The paper's Algorithm 1 is generational: every generation waits for its slowest evaluation,
+and on a cluster evaluations differ tenfold (a hurdle rejection takes seconds, a full
+evaluation minutes), so workers idle at the barrier. Here no worker waits: whenever one
+finishes, its result joins the population, ``selNSGA2`` trims the population back to its
+size (rank and crowding), and the freed worker gets a new offspring: a binary tournament on
+(rank, crowding distance) and the App. B mutation (the config's ``tournament``, ``mutation``
+and ``selection`` apply as in the generational loop: with ``distinct`` a finished offspring
+takes the place of a member with its fingerprint). Offspring the cache answers (or the
+consistency check rejects) join at once without a worker.
+
+A "generation" of the logbook is every ``population`` finished offspring; the first one
+also holds the padded warm-start population, as the generational schedule's generation 0.
+At each generation boundary the population, the offspring in flight (in submission order),
+the front and the RNG state are checkpointed; a resumed run replays from there, finished
+evaluations come back from the run store, so nothing finished is lost, and on the serial
+backend (results in submission order) the resumed run equals an uninterrupted one.
+
+The fidelity ladder (:mod:`metapg_gp.search.halving`) builds on this schedule through its
+hooks: what a free worker gets (:meth:`AsyncEvolution._next_job`), how a finished result
+joins (:meth:`AsyncEvolution._join`), how the population is ranked and selected, and the
+evaluation spec and rung of a key.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from metapg_gp.genome.graph import LossGraph
+from metapg_gp.scoring.records import EvalResult
+from metapg_gp.search.cache import Outcome, Pending
+from metapg_gp.search.evolve import Evolution
+from metapg_gp.search.keys import key_fingerprint
+from metapg_gp.search.loop import as_individual
+from metapg_gp.search.nsga import assign_rank_crowding
+from metapg_gp.search.store import Member
+from metapg_gp.search.tasks import EvalSpec, crashed
+
+
+class AsyncEvolution(Evolution):
+    """Steady-state NSGA-II over the same config, store, backends and callbacks."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.completed = 0  # finished offspring, warm-start population excluded
+        self._inflight: dict[int, tuple[Any, Pending]] = {}
+        self._ready: list[tuple[int, Any, Outcome]] = []  # known on resume, in ticket order
+        self._order: list[int] = []  # in-flight tickets in submission order
+        self._pool: Any = None
+        self._to_resubmit: list[Member] = []
+
+    # --------------------------------------------------------------------- template
+    def _begin(self) -> None:
+        self._pool = self.backend.pool(self.evaluation.evaluate, on_error=crashed)
+        super()._begin()
+
+    def step(self) -> None:
+        """Fill the free workers, then take the next finished offspring (nothing is in
+        flight only when the budget was met by cache answers)."""
+        self._fill()
+        if self._order:
+            self._finish_next()
+
+    def _wind_down(self) -> None:
+        """Let the offspring in flight finish (their results join the population)."""
+        while self._order:
+            self._finish_next()
+
+    @property
+    def workers(self) -> int:
+        return self.backend.workers_count
+
+    @property
+    def filling(self) -> int:
+        """The generation whose offspring are being produced now."""
+        return self.completed // self.config.population
+
+    def done(self) -> bool:
+        c = self.config
+        return (self._stop or (c.generations is not None and self.filling > c.generations)
+                or (c.max_evaluations is not None and self.evaluations + self._counts.evals
+                    >= c.max_evaluations))
+
+    def _initialize(self) -> None:
+        """The padded warm-start population, evaluated and ranked (the first generation's
+        part of it)."""
+        self.population = self._warm_population()
+        self.evaluate(self.population)
+        self._rank(self.population)
+
+    # --------------------------------------------------------------------- hooks
+    def _rank(self, individuals: list[Any]) -> None:
+        """Set the rank and crowding distance the tournaments read (Deb et al. 2002)."""
+        assign_rank_crowding(individuals)
+
+    def _select(self, pool: list[Any]) -> list[Any]:
+        """Environmental selection: the loop's ``select`` (``selNSGA2``) down to the
+        population size, ranked."""
+        chosen = self.loop.select(pool, self.config.population)
+        self._rank(chosen)
+        return chosen
+
+    def _next_job(self) -> tuple[Any, EvalSpec | None]:
+        """What a free worker evaluates: a new offspring (binary tournament and mutation),
+        with the run's own spec (None)."""
+        self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
+            key_fingerprint(p.key) for _, p in self._inflight.values()}
+        parent = self.loop.parents(self.population, 1)[0]
+        return self._mutate(parent), None
+
+    def _spec_of(self, key: str) -> EvalSpec | None:
+        """The spec that evaluates a checkpointed member with ``key`` (None: the run's)."""
+        return None
+
+    def _commit(self, pending: Pending, record: EvalResult) -> Outcome:
+        """Store a finished evaluation (:meth:`CachedEvaluation.commit`)."""
+        return self.evaluation.commit(pending, record)
+
+    def _join(self, child: Any, outcome: Outcome) -> None:
+        """A finished offspring joins the front (when usable) and the population, which
+        ``selNSGA2`` trims back to its size."""
+        if self.usable(child):
+            self.front.update([child])
+        self.population = self._select(self.loop.pool(self.population, [child]))
+
+    # --------------------------------------------------------------------- offspring
+    def _fill(self) -> None:
+        """Give every free worker a job; cache answers and rejections join at once."""
+        while len(self._order) < self.workers and not self.done():
+            child, spec = self._next_job()
+            prepared = self.evaluation.prepare(child, generation=self.filling, spec=spec)
+            if isinstance(prepared, Pending):
+                child.key = prepared.key
+                ticket = self._pool.submit(prepared.task)
+                self._inflight[ticket] = (child, prepared)
+                self._order.append(ticket)
+            else:
+                self._complete(child, prepared)
+
+    def _finish_next(self) -> None:
+        if self._ready and self._ready[0][0] == self._order[0]:
+            ticket, child, outcome = self._ready.pop(0)
+        else:
+            ticket, record = self._pool.next_done()
+            child, pending = self._inflight.pop(ticket)
+            outcome = self._commit(pending, record)
+        self._order.remove(ticket)
+        self._complete(child, outcome)
+
+    def _complete(self, child: Any, outcome: Outcome) -> None:
+        """A finished offspring joins (:meth:`_join`); a generation ends every
+        ``population`` offspring."""
+        self._assign(child, outcome.key, outcome.record)
+        self._counts.add(outcome, self._rung(outcome))
+        self.evaluation.count(outcome)
+        self._on_item(outcome)
+        self._join(child, outcome)
+        self.completed += 1
+        if self.completed % self.config.population == 0:
+            self.generation = self.completed // self.config.population - 1
+            self.offspring = [self._inflight[t][0] for t in self._order if t in self._inflight]
+            self.offspring += [c for _, c, _ in self._ready]
+            self._end_generation()
+
+    def _scored(self) -> list[Any]:
+        return list(self.population)  # offspring in flight have no fitness yet
+
+    @property
+    def final_population(self) -> list[Any]:
+        """The population (offspring in flight have no fitness yet)."""
+        return list(self.population)
+
+    # --------------------------------------------------------------------- resume
+    def _restored(self, g: int) -> None:
+        """The offspring that were in flight at checkpoint ``g`` (role ``offspring``), to be
+        resubmitted in their order by :meth:`_continue`."""
+        self._rank(self.population)
+        self.completed = (g + 1) * self.config.population
+        self._to_resubmit = self.store.members(g, "offspring")
+
+    def _continue(self) -> None:
+        """The checkpoint's offspring in flight, in order: those the store now answers are
+        ready at once (returned before any later result); the others run again."""
+        for member in self._to_resubmit:
+            child = as_individual(self.Individual, LossGraph.from_json(member.graph_json))
+            prepared = self.evaluation.prepare(child, generation=self.filling,
+                                               spec=self._spec_of(member.key))
+            if isinstance(prepared, Pending):
+                child.key = prepared.key
+                ticket = self._pool.submit(prepared.task)
+                self._inflight[ticket] = (child, prepared)
+            else:
+                ticket = -(len(self._order) + 1)  # known already: no worker needed
+                self._ready.append((ticket, child, prepared))
+            self._order.append(ticket)
+        self._to_resubmit = []
+
+
+__all__ = ["AsyncEvolution"]
