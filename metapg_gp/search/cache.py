@@ -96,6 +96,7 @@ class CachedEvaluation:
     def _put(self, key: str, record: EvalResult, graph_json: str, generation: int,
              source: str, spec: EvalSpec | None = None) -> None:
         s = spec or self.spec
+        record.extra.update(s.labels)
         self.store.put_evaluation(key, record, graph_json=graph_json, env=s.env, seeds=s.seeds,
                                   budget=s.budget, evaluator=s.signature, phase=s.phase,
                                   generation=generation, source=source)

@@ -61,6 +61,8 @@ class EvolutionConfig:
             individual per fingerprint, offspring first, so a neutral offspring takes its
             parent's place: Miller's neutral drift; :func:`~metapg_gp.search.loop.distinct_pool`).
         tournament: Entrants of each parent tournament (2: the paper's binary tournament).
+        fidelity: Name of a fidelity ladder (successive halving inside the ``async``
+            schedule, :mod:`metapg_gp.search.ladder`); None: the paper's single hurdle.
     """
 
     env: str = "pendulum"
@@ -89,6 +91,7 @@ class EvolutionConfig:
     mutation: str = "paper"
     selection: str = "paper"
     tournament: int = 2
+    fidelity: str | None = None
 
     def __post_init__(self) -> None:
         def bad(msg: str) -> ConfigError:
@@ -124,6 +127,9 @@ class EvolutionConfig:
         if self.selection not in SELECTIONS:
             raise bad(f"unknown selection {self.selection!r}; expected one of: "
                       f"{', '.join(SELECTIONS)}")
+        if self.fidelity is not None and self.schedule != "async":
+            raise bad(f"fidelity ladder {self.fidelity!r} runs in the asynchronous schedule; "
+                      f"set schedule 'async' (got {self.schedule!r})")
         if self.tournament < 1:
             raise bad(f"tournament must be at least 1, got {self.tournament}")
         sets = [set(self.train_seeds), set(self.validation_seeds), set(self.test_seeds)]
@@ -223,7 +229,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 
 _INT_TUPLES = ("train_seeds", "validation_seeds", "test_seeds")
 _OPTIONAL_INT = ("generations", "max_evaluations")
-_OPTIONAL_STR = ("protocol", "preset", "hurdle_env")
+_OPTIONAL_STR = ("protocol", "preset", "hurdle_env", "fidelity")
 _INTS = ("population", "max_size", "seed", "threads", "remutate", "tournament")
 _STRS = ("env", "budget", "warm_start", "evaluator", "device", "schedule", "mutation",
          "selection")

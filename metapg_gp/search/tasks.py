@@ -71,6 +71,8 @@ class EvalSpec:
         evaluator: Import path of the fitness function.
         phase: ``train``, ``validate`` or ``test``.
         options: Evaluator keyword arguments (kappa, hurdle, device).
+        labels: Entries the driver adds to the ``extra`` of every record it stores for this
+            spec (the fidelity rung); neither given to the evaluator nor part of the key.
     """
 
     env: str
@@ -79,6 +81,7 @@ class EvalSpec:
     evaluator: str
     phase: str = "train"
     options: dict[str, Any] = field(default_factory=dict)
+    labels: dict[str, Any] = field(default_factory=dict)
 
     @property
     def signature(self) -> str:
