@@ -76,6 +76,9 @@ def evolve_cmd(
     tournament: int = typer.Option(None, "--tournament",
                                    help="Entrants per parent tournament (paper: 2)."),
     hurdle_env: str = typer.Option(None, "--hurdle-env", help="Env of the hurdle."),
+    fidelity: str = typer.Option(None, "--fidelity",
+                                 help="A fidelity ladder (successive halving: pendulum, "
+                                      "cartpole); implies --schedule async."),
     backend: str = typer.Option("process", "--backend", help=BACKEND_HELP),
     workers: int = typer.Option(None, "--workers", help=WORKERS_HELP),
     address: str = typer.Option(None, "--address", help=ADDRESS_HELP),
@@ -107,7 +110,8 @@ def evolve_cmd(
     config = resolve_config(preset, seeds=seeds, toml=config_file, overrides={
         "seed": seed, "env": env, "budget": budget, "protocol": protocol, "kappa": kappa,
         "objectives": _objectives(objectives), "device": device, "threads": threads,
-        "schedule": schedule, "remutate": remutate, "mutation": mutation,
+        "schedule": schedule or ("async" if fidelity else None), "fidelity": fidelity,
+        "remutate": remutate, "mutation": mutation,
         "selection": selection, "tournament": tournament, "hurdle_env": hurdle_env,
         "generations": generations, "population": population,
         "max_evaluations": max_evaluations, "evaluator": evaluator,

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from metapg_gp.formulas import readable_many
+from metapg_gp.search.ladder import RUNG_LABEL as RUNG
 from metapg_gp.search.results import RunView
 from metapg_gp.search.store import RunStore
 
@@ -48,6 +49,27 @@ def summary(view: RunView) -> str:
             f"CPU {cpu_s:.0f} s" + rates + hv_text)
 
 
+def rung_summary(log: Sequence[Mapping[str, Any]]) -> str:
+    """The per-rung line of a run with a fidelity ladder: evaluations and CPU-seconds at each
+    rung over the logbook (rung 0: stopped by the hurdle); empty without a ladder."""
+    evals: list[float] = []
+    cpu: list[float] = []
+    for row in log:
+        for total, key in ((evals, "rung_evals"), (cpu, "rung_cpu_s")):
+            values = row.get(key)
+            if not isinstance(values, list):
+                continue
+            total.extend([0.0] * (len(values) - len(total)))
+            for k, v in enumerate(values):
+                total[k] += float(v) if isinstance(v, (int, float)) else 0.0
+    if not evals:
+        return ""
+    cpu += [0.0] * (len(evals) - len(cpu))
+    parts = [f"rung {k}{' (hurdle)' if k == 0 else ''}: {n:.0f} evaluations, {c:.1f} CPU-s"
+             for k, (n, c) in enumerate(zip(evals, cpu))]
+    return "fidelity ladder  " + "; ".join(parts)
+
+
 def _num(row: dict[str, Any], key: str) -> float:
     v = row.get(key, 0)
     return float(v) if isinstance(v, (int, float)) else 0.0
@@ -56,7 +78,8 @@ def _num(row: dict[str, Any], key: str) -> float:
 def table(view: RunView) -> str:
     """The front as a table with formulas (see the module docstring)."""
     c, names = view.config, view.names
-    lines = [summary(view),
+    rungs = rung_summary(view.store.logbook())
+    lines = [summary(view), *([rungs + f" (ladder {c.fidelity})"] if rungs else []),
              f"objectives {', '.join(f'{n} ({w:+g})' for n, w in c.objectives)}  "
              f"S_train {list(c.train_seeds)}" +
              (f"  S_valid {view.validation['seeds']}" if view.validation else "  not validated")]
@@ -79,11 +102,15 @@ def table(view: RunView) -> str:
                     continue
                 v = rec.scores.get(n) if rec is not None else None
                 r = ref_rec.scores.get(n) if ref_rec is not None else None
+                same_rung = rec is None or ref_rec is None or \
+                    rec.extra.get(RUNG) == ref_rec.extra.get(RUNG)  # fidelity ladder
                 delta = (f" ({v - r:+.3f})" if m is not ref and isinstance(v, float) and
-                         isinstance(r, float) and math.isfinite(v - r) else "")
+                         isinstance(r, float) and math.isfinite(v - r) and same_rung else "")
                 row.append(_fmt(v) + delta)
         row += [_fmt((m.validation or m.train).scores.get(k)) for k in inst]
-        row.append("warm start" if m is ref else ", ".join(view.roles(m)))
+        rung = m.train.extra.get(RUNG)
+        row.append(", ".join((["warm start"] if m is ref else view.roles(m))
+                             + ([f"rung {rung}"] if rung is not None else [])))
         rows.append(row)
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
     lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)))

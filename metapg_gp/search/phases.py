@@ -18,7 +18,6 @@ from metapg_gp.errors import ConfigError
 from metapg_gp.search.backends import Backend, SerialBackend
 from metapg_gp.search.cache import CachedEvaluation
 from metapg_gp.search.config import TEST_SEED_BASE, VALIDATION_SEED_BASE, EvolutionConfig
-from metapg_gp.search.nsga import rank_and_select
 from metapg_gp.search.schedule import open_run
 from metapg_gp.search.store import Member, RunStore
 from metapg_gp.search.tasks import EvalSpec
@@ -73,7 +72,8 @@ def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None =
         elif top is not None:
             if top < 1:
                 raise ConfigError(f"--top must be at least 1, got {top}")
-            chosen, selection = rank_and_select(final, min(top, len(final))), f"top {top}"
+            chosen = evo.loop.select(final, min(top, len(final)))  # a ladder: rung by rung
+            selection = f"top {top}"
         else:
             chosen, selection = list(evo.front), "front"
         keys = list(dict.fromkeys(ind.key for ind in chosen if not ind.key.startswith("invalid")))
@@ -119,7 +119,8 @@ def meta_test(run_dir: str | Path, env: str, *, member: str = "best-generalizer"
             "record": outcomes[0].record, "reference": outcomes[1].record}
 
 
-_SAME = ("env", "objectives", "train_seeds", "budget", "evaluator", "kappa", "hurdle")
+_SAME = ("env", "objectives", "train_seeds", "budget", "evaluator", "kappa", "hurdle",
+         "fidelity")
 
 
 def merge(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
@@ -137,6 +138,9 @@ def merge(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
     stores = [RunStore.open(d) for d in run_dirs]
     try:
         evos = [open_run(s) for s in stores]
+        if any(evo.config.fidelity is not None for evo in evos):
+            raise ConfigError("cannot merge runs with a fidelity ladder: their fronts may "
+                              "stand on different rungs")
         first = evos[0].config.to_dict()
         for d, evo in zip(run_dirs[1:], evos[1:]):
             cfg = evo.config.to_dict()

@@ -128,7 +128,8 @@ def resolve_config(preset: str | None = None, *, seeds: int | None = None,
     Returns:
         The config with ``protocol`` pinned to the protocol the budget evaluates (the cache
         keys hold it by name), its env, budget, protocol and hurdle env known, its evaluator
-        loadable and its ``cache_from`` run directories readable.
+        loadable, its fidelity ladder (if any) known and fitting the run, and its
+        ``cache_from`` run directories readable.
 
     Raises:
         ConfigError: one line naming the bad preset, file, setting or value.
@@ -150,6 +151,10 @@ def resolve_config(preset: str | None = None, *, seeds: int | None = None,
     if config.hurdle_env is not None:
         get_env(config.hurdle_env)
     load_evaluator(config.evaluator)
+    if config.fidelity is not None:
+        from metapg_gp.search.ladder import RungSpecs
+
+        RungSpecs(config)  # the ladder is known and fits the env, budget and seeds
     for d in config.cache_from:
         RunStore.open(d, readonly=True).close()
     return config

@@ -3,7 +3,9 @@ or opening a stored run with its own loop (docs/design.md "Asynchronous schedule
 ladder").
 
 ``generational`` is the paper's Algorithm 1 (:class:`~metapg_gp.search.evolve.Evolution`),
-and ``async`` the steady-state NSGA-II (:class:`~metapg_gp.search.steady.AsyncEvolution`).
+``async`` the steady-state NSGA-II (:class:`~metapg_gp.search.steady.AsyncEvolution`), and an
+``async`` config with a ``fidelity`` ladder runs successive halving inside it
+(:class:`~metapg_gp.search.halving.LadderEvolution`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any
 from metapg_gp.search.backends import Backend
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
+from metapg_gp.search.halving import LadderEvolution
 from metapg_gp.search.steady import AsyncEvolution
 from metapg_gp.search.store import RunStore, StoreError
 
@@ -26,8 +29,9 @@ LOOPS: Mapping[str, type[Evolution]] = MappingProxyType(
 
 def loop_class(config: EvolutionConfig) -> type[Evolution]:
     """The loop that runs ``config``: :class:`Evolution` (generational, the paper's
-    Algorithm 1) or :class:`AsyncEvolution`."""
-    return LOOPS[config.schedule]
+    Algorithm 1), :class:`AsyncEvolution`, or with a ``fidelity`` ladder (async only)
+    :class:`LadderEvolution`."""
+    return LadderEvolution if config.fidelity is not None else LOOPS[config.schedule]
 
 
 def stored_config(store: RunStore) -> EvolutionConfig:
@@ -65,5 +69,5 @@ def open_run(store: RunStore) -> Evolution:
     return evo
 
 
-__all__ = ["LOOPS", "AsyncEvolution", "loop_class", "open_run", "resume_run",
+__all__ = ["LOOPS", "AsyncEvolution", "LadderEvolution", "loop_class", "open_run", "resume_run",
            "stored_config"]
