@@ -42,7 +42,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "metapg_gp.genome.sampling": ("pad",),
     "metapg_gp.genome.compile": ("CompiledLoss", "compile_graph"),
     "metapg_gp.genome.fingerprint": ("fingerprint",),
-    "metapg_gp.genome.mutation": ("mutate",),
+    "metapg_gp.genome.mutation": ("get_mutation", "mutate"),
     "metapg_gp.genome.trees": ("from_trees", "to_trees"),
     "metapg_gp.zoo": ("get_loss",),
     "metapg_gp.train.hyperparams": ("SACHyperparams",),
@@ -55,6 +55,8 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "metapg_gp.scoring.records": ("EvalResult",),
     "metapg_gp.search.config": ("EvolutionConfig",),
     "metapg_gp.search.evolve": ("Evolution", "EvolutionResult"),
+    "metapg_gp.search.loop": ("NSGA2Loop",),
+    "metapg_gp.search.es": ("OnePlusLambda",),
     "metapg_gp.search.presets": ("Preset", "get_preset", "register_preset"),
 }
 _SUBMODULES = ("formulas", "zoo")  # exported as modules: metapg_gp.formulas.show(...)

@@ -1,6 +1,6 @@
-"""Search operators from Cartesian GP practice: active mutation, tournament size, neutral drift
-and de-duplication by fingerprint (``EvolutionConfig.mutation``, ``selection``,
-``tournament``)."""
+"""Search operators from Cartesian GP practice: active mutation, mutation sized to the active
+graph, tournament size, neutral drift and de-duplication by fingerprint
+(``EvolutionConfig.mutation``, ``selection``, ``tournament``), and the (1 + lambda)-ES."""
 
 from __future__ import annotations
 
@@ -13,13 +13,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from metapg_gp.errors import ConfigError
-from metapg_gp.genome.mutation import active_mutation, active_part, get_mutation, mutate
+from metapg_gp.genome.mutation import (
+    NODE_COUNTS,
+    active_mutation,
+    active_part,
+    get_mutation,
+    mutate,
+    relative_count,
+    relative_mutation,
+)
 from metapg_gp.genome.sampling import pad, random_graph
 from metapg_gp.search.config import SURROGATE_EVALUATOR, EvolutionConfig
+from metapg_gp.search.es import OnePlusLambda
 from metapg_gp.search.evolve import Evolution
 from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import distinct_pool
-from metapg_gp.search.nsga import binary_tournament, tournament
+from metapg_gp.search.nsga import binary_tournament, deap_classes, tournament
 from metapg_gp.search.schedule import AsyncEvolution
 from metapg_gp.zoo import get_loss
 
@@ -116,3 +125,94 @@ def test_the_operators_are_config_settings_with_one_line_errors() -> None:
                        ({"tournament": 0}, "tournament must be at least 1")):
         with pytest.raises(ConfigError, match=match):
             EvolutionConfig(**bad)
+
+
+# ----------------------------------------------------------------------------- relative mutation
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_relative_mutation_changes_the_active_part_and_nothing_else(seed: int) -> None:
+    rng = random.Random(seed)
+    parent = pad(get_loss("sac"), rng, 40) if seed % 2 else random_graph(rng, size=30)
+    child = relative_mutation(parent, rng)
+    assert child.is_consistent
+    assert active_part(child) != active_part(parent)
+    inactive = set(parent.op_indices) - parent.active()
+    assert all(child.nodes[i] == parent.nodes[i] for i in inactive)  # only active genes move
+
+
+def test_relative_count_is_app_b_share_of_the_active_graph() -> None:
+    assert [relative_count(c, 12) for c in NODE_COUNTS] == [1, 1, 1, 2, 3]
+    assert [relative_count(c, 60) for c in NODE_COUNTS] == list(NODE_COUNTS)  # App. B itself
+    assert relative_count(16, 2) == 1 and relative_count(16, 1000) == 267
+    assert get_mutation("relative") is relative_mutation
+    assert EvolutionConfig(mutation="relative").mutation == "relative"
+
+
+# ----------------------------------------------------------------------------- (1 + lambda)-ES
+def _es_individuals() -> type:
+    return deap_classes([-1.0], base_class=list)
+
+
+def _scripted_es(scores: list[float], lam: int = 1) -> tuple[OnePlusLambda[Any], list[Any]]:
+    """An ES whose k-th evaluated individual gets ``scores[k]`` (minimized)."""
+    ind = _es_individuals()
+    made: list[Any] = []
+
+    def evaluate(batch: Any) -> None:
+        for x in batch:
+            x.fitness.values = (scores[len(made)],)
+            made.append(x)
+
+    return OnePlusLambda(lam=lam, evaluate=evaluate, mutate=lambda p: ind([*p, 0])), made
+
+
+def test_es_neutral_drift_an_equal_offspring_replaces_its_parent() -> None:
+    es, made = _scripted_es([1.0, 1.0, 2.0, 0.5])
+    es.run([_es_individuals()([0])], generations=3)
+    # gen 1: equal (1.0) -> replaces (drift); gen 2: worse (2.0) -> kept; gen 3: better -> replaces
+    assert es.parent is made[3] and (es.replacements, es.neutral) == (2, 1)
+    assert [row["nevals"] for row in es.logbook] == [1, 1, 1, 1]
+
+
+def test_es_takes_the_first_best_offspring_and_stops_on_its_budget() -> None:
+    es, made = _scripted_es([3.0, 2.0, 1.0, 1.0, 5.0, 5.0, 5.0], lam=3)
+    result = es.run([_es_individuals()([0])], stop=lambda: len(made) >= 4)
+    assert result.population == [made[2]] and result.generation == 1
+    with pytest.raises(ValueError, match="lambda"):
+        OnePlusLambda(lam=0, evaluate=print, mutate=print)
+
+
+def test_the_generic_loop_finds_nguyen_1_through_the_public_api() -> None:
+    """x^3 + x^2 + x (Nguyen-1, 20 points on [-1, 1]) by the library's (1 + 4)-ES with active
+    mutation on 16-node symbolic graphs, at most 2,000 evaluations (seed 5 needs 1,076; about
+    one seed in six succeeds at this budget); deterministic by seed."""
+    import metapg_gp
+    from metapg_gp.genome.compile import CompiledGraph
+    from metapg_gp.search.loop import graph_mutation, random_population
+    from primitives.symbolic import RegressionContext, register_symbolic, regression_errors
+
+    register_symbolic()
+    ctx = RegressionContext.from_points([-1 + 2 * k / 19 for k in range(20)])
+    target = ctx.x**3 + ctx.x**2 + ctx.x
+    ind = deap_classes([-1.0, -1.0])
+
+    def search(seed: int) -> tuple[int, Any]:
+        rng, found, count = random.Random(seed), [], [0]
+
+        def evaluate(batch: Any) -> None:
+            for g in batch:
+                count[0] += 1
+                errors = regression_errors(CompiledGraph(g).output("y", ctx), target)
+                g.fitness.values = (min(errors.rmse, 1e10), float(len(g.active())))
+                if errors.max_abs < 1e-9:
+                    found.append(g)
+
+        es: OnePlusLambda[Any] = metapg_gp.OnePlusLambda(
+            lam=4, evaluate=evaluate, mutate=graph_mutation(ind, rng, "active"))
+        es.run(random_population(4, rng, ind, language="symbolic", size=16),
+               stop=lambda: bool(found), generations=500)
+        return count[0], found[0] if found else None
+
+    first, again = search(5), search(5)
+    assert first[1] is not None and first[0] <= 2004
+    assert first[0] == again[0] and first[1] == again[1]  # same seed, same run

@@ -11,12 +11,21 @@ search limitations in Cartesian genetic programming", the *single* strategy): on
 one-edge steps are applied until one changes the active part of the graph, so that no
 offspring is a clone of its parent's expression because it only touched inactive nodes;
 the inactive changes made on the way are kept (neutral genetic drift).
+
+:func:`relative_mutation` sizes App. B's node mutation to the genome's *active* size: App. B's
+1-16 nodes were drawn for 60- and 80-node graphs (paper Sec. 3.1), where 16 nodes are a quarter
+of the genome, while a small graph with a dozen active nodes would have most of its expression
+rewritten. It keeps App. B's distribution as a fraction of a reference graph of
+:data:`REFERENCE_SIZE` nodes and applies that fraction to the active operation nodes (the
+mutation rate as a share of the genes, Miller & Smith 2006, "Redundancy and computational
+efficiency in Cartesian genetic programming"), choosing only active nodes and edges, so every
+offspring differs from its parent in its expression's structure (as in Goldman & Punch 2013).
 """
 
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from metapg_gp.genome.graph import LossGraph, Node
@@ -25,6 +34,8 @@ from metapg_gp.genome.sampling import random_node
 NODE_MUTATION_PROB = 0.5
 NODE_COUNTS = (1, 2, 4, 8, 16)
 NODE_COUNT_PROBS = (0.5, 0.25, 0.125, 0.0625, 0.0625)
+REFERENCE_SIZE = 60
+"""The graph size App. B's node counts are a share of (the paper's RWRL/Gym ``max_size``)."""
 
 
 @dataclass(frozen=True)
@@ -50,9 +61,14 @@ def _node_mutation(graph: LossGraph, rng: random.Random, count: int) -> LossGrap
     return graph.replace(nodes)
 
 
-def _edge_mutation(graph: LossGraph, rng: random.Random) -> LossGraph | None:
-    slots = [(i, k) for i in range(graph.n_inputs, len(graph))
-             for k in range(len(graph.nodes[i].args))]
+def _edge_mutation(graph: LossGraph, rng: random.Random,
+                   where: Sequence[int] | None = None) -> LossGraph | None:
+    """Re-point one argument of a node of ``where`` (default: every operation and output)."""
+    if where is None:
+        where = range(graph.n_inputs, len(graph))
+    slots = [(i, k) for i in where for k in range(len(graph.nodes[i].args))]
+    if not slots:
+        return None
     i, k = rng.choice(slots)
     node = graph.nodes[i]
     kind = graph.arg_kinds(i)[k]
@@ -116,9 +132,57 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
     return child
 
 
-MUTATIONS = ("paper", "active")
-"""Mutation operators by name: ``paper`` (:func:`mutate`, App. B) and ``active``
-(:func:`active_mutation`)."""
+def relative_count(count: int, active_ops: int, reference: int = REFERENCE_SIZE) -> int:
+    """App. B's node count ``count`` as the same share of ``active_ops`` active operation
+    nodes as of a ``reference``-node graph: at least 1, at most ``active_ops``.
+
+    Args:
+        count: A draw of App. B's 1, 2, 4, 8 or 16.
+        active_ops: Active operation nodes of the parent.
+        reference: The graph size App. B's counts were drawn for.
+    """
+    return max(1, min(active_ops, round(count * active_ops / reference)))
+
+
+def relative_mutation(graph: LossGraph, rng: random.Random, *,
+                      reference: int = REFERENCE_SIZE, max_tries: int = 100) -> LossGraph:
+    """App. B's mutation sized to the active graph (Miller & Smith 2006; see the module).
+
+    With probability :data:`NODE_MUTATION_PROB`, :func:`relative_count` of the active
+    operation nodes (App. B's count scaled by active size / ``reference``) are replaced by
+    random ops of the same kind; otherwise one argument of an active node or of an output is
+    re-pointed. Draws are retried until the mutant is consistent and its :func:`active_part`
+    differs from the parent's.
+
+    Args:
+        graph: The parent (not modified).
+        rng: The random source.
+        reference: The graph size App. B's counts are a share of.
+        max_tries: Draws before giving up; the parent is then returned unchanged.
+    """
+    active = sorted(graph.active() & set(graph.op_indices))
+    heads = [*active, *graph.output_indices.values()]
+    before = active_part(graph)
+    for _ in range(max_tries):
+        child: LossGraph | None
+        if active and rng.random() < NODE_MUTATION_PROB:
+            count = relative_count(rng.choices(NODE_COUNTS, NODE_COUNT_PROBS)[0], len(active),
+                                   reference)
+            nodes = list(graph.nodes)
+            for i in sorted(rng.sample(active, count)):
+                nodes[i] = random_node(nodes[:i], rng, language=graph.language,
+                                       out_kind=graph.kind(i))
+            child = graph.replace(nodes)
+        else:
+            child = _edge_mutation(graph, rng, heads)
+        if child is not None and child.is_consistent and active_part(child) != before:
+            return child
+    return graph
+
+
+MUTATIONS = ("paper", "active", "relative")
+"""Mutation operators by name: ``paper`` (:func:`mutate`, App. B), ``active``
+(:func:`active_mutation`) and ``relative`` (:func:`relative_mutation`)."""
 
 
 def get_mutation(name: str) -> Callable[[LossGraph, random.Random], LossGraph]:
@@ -131,4 +195,6 @@ def get_mutation(name: str) -> Callable[[LossGraph, random.Random], LossGraph]:
         return mutate
     if name == "active":
         return active_mutation
+    if name == "relative":
+        return relative_mutation
     raise ValueError(f"unknown mutation {name!r}; choose from {', '.join(MUTATIONS)}")
