@@ -91,22 +91,11 @@ class LossGraph:
 
     def kind(self, i: int) -> type:
         """Kind of the value node ``i`` produces (outputs produce a Tensor loss)."""
-        op = self.nodes[i].op
-        pset = self.pset
-        if op in pset.inputs:
-            return pset.inputs[op].kind
-        if op in pset.ops:
-            return pset.ops[op].out_kind
-        return Tensor
+        return _kind_of(self.nodes[i].op, self.pset)
 
     def arg_kinds(self, i: int) -> tuple[type, ...]:
         """Kinds node ``i`` expects for its arguments."""
-        op = self.nodes[i].op
-        if op in self.pset.ops:
-            return self.pset.ops[op].in_kinds
-        if op in self.pset.outputs:
-            return (Tensor,)
-        return ()
+        return _arg_kinds_of(self.nodes[i].op, self.pset)
 
     def _validate(self) -> None:
         pset = self.pset
@@ -130,7 +119,7 @@ class LossGraph:
                 continue
             if i < n - len(outputs) and node.op not in pset.ops:
                 raise GraphError(f"node {i}: unknown op {node.op!r}")
-            want = self.arg_kinds(i)
+            want = _arg_kinds_of(node.op, pset)  # one language lookup per graph, not per node
             if len(node.args) != len(want):
                 raise GraphError(f"node {i} ({node.op}) takes {len(want)} arguments, "
                                  f"got {len(node.args)}")
@@ -138,9 +127,10 @@ class LossGraph:
                 if not (_is_int(a) and 0 <= a < i) or a >= n - len(outputs):
                     raise GraphError(f"node {i} ({node.op}): argument {a} must point at an "
                                      f"earlier input or operation node")
-                if self.kind(a) is not k:
+                got = _kind_of(self.nodes[a].op, pset)
+                if got is not k:
                     raise GraphError(f"node {i} ({node.op}): argument {a} is a "
-                                     f"{self.kind(a).__name__}, expected {k.__name__}")
+                                     f"{got.__name__}, expected {k.__name__}")
 
     # ----------------------------------------------------------------- activity and shapes
     def active(self, output: str | None = None) -> frozenset[int]:
@@ -285,6 +275,24 @@ class LossGraph:
         except UnicodeDecodeError:
             raise GraphError(f"graph file {path} is not text (UTF-8 JSON expected)") from None
         return cls.from_json(text)
+
+
+def _kind_of(op: str, pset: TypedPrimitiveSet) -> type:
+    """Kind of the value a node of ``op`` produces (outputs produce a Tensor loss)."""
+    if op in pset.inputs:
+        return pset.inputs[op].kind
+    if op in pset.ops:
+        return pset.ops[op].out_kind
+    return Tensor
+
+
+def _arg_kinds_of(op: str, pset: TypedPrimitiveSet) -> tuple[type, ...]:
+    """Kinds a node of ``op`` expects for its arguments."""
+    if op in pset.ops:
+        return pset.ops[op].in_kinds
+    if op in pset.outputs:
+        return (Tensor,)
+    return ()
 
 
 def infer_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet
