@@ -7,7 +7,10 @@ are declared. Graphs in it are :class:`metapg_gp.genome.graph.LossGraph` objects
 ``language="symbolic"``, mutated and evaluated by the same code as the paper's losses.
 
 Inputs: ``x`` (a batch of points, shape ``[B,1]``) and ``one`` (the constant 1.0, a broadcast
-scalar ``[1,1]``, the only constant; every other one must be built from it). Output: ``y``, the
+scalar ``[1,1]``, the only constant; every other one must be built from it). The second
+language, ``"symbolic_c"``, adds a constant input ``c`` (a ``[1,1]`` scalar whose value the
+context carries, e.g. drawn once per run: the DAG's counterpart of the tree GP's ephemeral random
+constants, as constant inputs are in Cartesian GP practice, Miller 2011). Output: ``y``, the
 prediction on the batch. Operations: Koza's function set (Koza 1992; DEAP's symbolic
 regression example; the Nguyen benchmarks of Uy et al. 2011): ``add``, ``sub``, ``mul``,
 protected ``div``, ``sin``, ``cos``, clipped ``exp`` and protected ``log``.
@@ -39,6 +42,8 @@ from metapg_gp.language.registry import LANGUAGES, register_language
 
 LANGUAGE = "symbolic"
 TARGET = "primitives.symbolic:build_symbolic_set"
+LANGUAGE_CONSTANTS = "symbolic_c"
+TARGET_CONSTANTS = "primitives.symbolic:build_symbolic_constants_set"
 EPS = 1e-6
 EXP_MAX = 20.0
 OPS = ("add", "sub", "mul", "div", "sin", "cos", "exp", "log")
@@ -52,20 +57,34 @@ class RegressionContext:
     Attributes:
         x: Points ``[..., B, 1]`` (float64).
         one: The constant 1.0 as ``[1, 1]`` of the same dtype, broadcast against ``x``.
+        c: The constant input of ``"symbolic_c"`` as ``[1, 1]`` (0.0 unless set).
     """
 
     x: torch.Tensor
     one: torch.Tensor
+    c: torch.Tensor
 
     @classmethod
-    def from_points(cls, points: Sequence[float] | torch.Tensor) -> RegressionContext:
+    def from_points(cls, points: Sequence[float] | torch.Tensor, constant: float = 0.0
+                    ) -> RegressionContext:
         """A context on ``points`` (a flat sequence of ``B`` numbers).
 
         Args:
             points: The sample of ``x``.
+            constant: The value of the input ``c``.
         """
         x = torch.as_tensor(points, dtype=torch.float64).reshape(-1, 1)
-        return cls(x, torch.ones(1, 1, dtype=torch.float64))
+        return cls(x, torch.ones(1, 1, dtype=torch.float64),
+                   torch.full((1, 1), float(constant), dtype=torch.float64))
+
+    def with_constant(self, constant: float) -> RegressionContext:
+        """This context with ``c`` set to ``constant``.
+
+        Args:
+            constant: The value of the input ``c``.
+        """
+        return RegressionContext(self.x, self.one,
+                                 torch.full((1, 1), float(constant), dtype=self.x.dtype))
 
 
 @dataclass(frozen=True)
@@ -136,14 +155,19 @@ _UNARY: dict[str, tuple[Callable[..., torch.Tensor], Callable[..., sympy.Basic]]
 }
 
 
-def build_symbolic_set() -> TypedPrimitiveSet:
+def build_symbolic_set(constants: bool = False) -> TypedPrimitiveSet:
     """Build the symbolic-regression language (registered as ``"symbolic"`` by
-    :func:`register_symbolic`)."""
+    :func:`register_symbolic`).
+
+    Args:
+        constants: Add the constant input ``c`` (the ``"symbolic_c"`` language).
+    """
+    inputs = [InputSpec("x", Tensor, ("B", "1"), sympy.Symbol("x"), lambda c: c.x),
+              InputSpec("one", Tensor, SCALAR, sympy.Integer(1), lambda c: c.one)]
+    if constants:
+        inputs.append(InputSpec("c", Tensor, SCALAR, sympy.Symbol("c"), lambda c: c.c))
     pset = TypedPrimitiveSet(
-        "metapg_symbolic",
-        [InputSpec("x", Tensor, ("B", "1"), sympy.Symbol("x"), lambda c: c.x),
-         InputSpec("one", Tensor, SCALAR, sympy.Integer(1), lambda c: c.one)],
-        [OutputSpec("y")],
+        "metapg_symbolic_c" if constants else "metapg_symbolic", inputs, [OutputSpec("y")],
         example_shapes=(("B", "1"), SCALAR))
     for name in OPS:
         if name in _BINARY:
@@ -155,7 +179,13 @@ def build_symbolic_set() -> TypedPrimitiveSet:
     return pset
 
 
+def build_symbolic_constants_set() -> TypedPrimitiveSet:
+    """Build the language with the constant input ``c`` (registered as ``"symbolic_c"``)."""
+    return build_symbolic_set(constants=True)
+
+
 def register_symbolic() -> None:
-    """Register this language as ``"symbolic"`` (idempotent)."""
-    if LANGUAGE not in LANGUAGES:
-        register_language(LANGUAGE, TARGET)
+    """Register both languages, ``"symbolic"`` and ``"symbolic_c"`` (idempotent)."""
+    for name, target in ((LANGUAGE, TARGET), (LANGUAGE_CONSTANTS, TARGET_CONSTANTS)):
+        if name not in LANGUAGES:
+            register_language(name, target)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import csv
 import itertools
+import json
 import re
 from pathlib import Path
 from types import ModuleType
@@ -40,10 +41,11 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def bench() -> dict[str, ModuleType]:
     """The benchmark's modules (the ``benchmarks.gp`` package)."""
-    from benchmarks.gp import dag_search, evaluations, problems, tree_search
+    from benchmarks.gp import dag_search, evaluations, methods, problems, tree_search
 
     register_symbolic()
-    return {"dag": dag_search, "evals": evaluations, "problems": problems, "tree": tree_search}
+    return {"dag": dag_search, "evals": evaluations, "problems": problems, "tree": tree_search,
+            "gp_defaults": methods.Defaults()}
 
 
 # ----------------------------------------------------------------------------- the language
@@ -197,13 +199,15 @@ def test_bench_gp_runs_end_to_end_and_prints_every_figure(tmp_path: Path) -> Non
     assert re.search(r"successes over all functions: dag \d+/4, dag-dedup \d+/4, tree \d+/4",
                      text)
     assert re.search(r"wall \d+ s, CPU \d+ s", text)
-    assert "re-run: python benchmarks/bench_gp.py --runs 2 --budget 200" in text
+    assert "re-run: python benchmarks/bench_gp.py --part benchmark --runs 2 --budget 200" in text
     with (tmp_path / "runs.csv").open() as f:
         runs = list(csv.DictReader(f))
     assert len(runs) == 12 and {r["method"] for r in runs} == {"dag", "dag-dedup", "tree"}
     assert all(int(r["evaluations"]) <= 200 for r in runs)
     assert len((tmp_path / "summary.csv").read_text().splitlines()) == 1 + 6
-    assert (tmp_path / "table.md").read_text().count("\n") == 2 + 6
+    assert (tmp_path / "table.md").read_text().count("\n") == 2 + 6 + 1 + 2 + 3
+    assert re.search(r"dag-dedup\s+\d+/4\s+\S+\s+\d/2\s+[\d.]+\s+\d/\d/\d", text)  # Fisher p
+    assert {r["end"] for r in runs} <= {"success", "budget", "cap"}
     assert (tmp_path / "success_and_error.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -217,3 +221,72 @@ def test_importing_the_language_registers_nothing() -> None:
     assert symbolic.TARGET == "primitives.symbolic:build_symbolic_set"
     register_symbolic()
     assert registry.LANGUAGES["symbolic"] == symbolic.TARGET
+
+
+# ----------------------------------------------------------------------------- the fair rules
+def test_every_method_meets_the_same_candidate_cap(bench: dict[str, ModuleType]) -> None:
+    """The tree's unchanged copies are candidates like a DAG's repeated expressions, so the
+    cap ends a tree run too; ``end`` says which rule ended each run."""
+    problem = bench["problems"].make_problem("nguyen-4")
+    evals = bench["evals"].Evaluations(problem, 10_000, 0.0, 600)
+    bench["tree"].run_tree(evals, bench["tree"].TreeSettings(population=100), seed=0)
+    assert evals.candidates == 600 and evals.evaluations < 600 and evals.end == "cap"
+    dag = bench["evals"].Evaluations(problem, 10_000, 0.0, 600)
+    bench["dag"].run_dag(dag, bench["dag"].DagSettings(population=20, loop="es"), seed=0)
+    assert dag.candidates == 600 and dag.end == "cap"
+    small = bench["evals"].Evaluations(problem, 50, 0.0, 10**6)
+    bench["tree"].run_tree(small, bench["tree"].TreeSettings(population=100), seed=0)
+    assert (small.evaluations, small.end) == (50, "budget")
+
+
+def test_settings_functions_are_never_reported(bench: dict[str, ModuleType]) -> None:
+    problems = bench["problems"]
+    assert set(problems.SETTINGS_NAMES) == {"koza-2", "koza-3", "keijzer-1"}
+    assert not set(problems.SETTINGS_NAMES) & set(problems.NAMES)
+    koza2 = problems.make_problem("koza-2")
+    x = koza2.context.x
+    assert len(x) == 20 and torch.allclose(koza2.target, x**5 - 2 * x**3 + x)
+    assert len(problems.make_problem("keijzer-1").context.x) == 21
+    out = runner.invoke(app, ["bench", "gp", "--part", "settings", "--functions", "nguyen-1"])
+    assert out.exit_code != 0 and "not a settings function" in str(out.exception)
+
+
+def test_constants_for_both_methods(bench: dict[str, ModuleType]) -> None:
+    problem = bench["problems"].make_problem("unwrapped_ball")
+    tree = bench["tree"]
+    pset = tree.tree_primitive_set(constants=True)
+    assert tree.ERC_NAME in pset.mapping
+    evals = bench["evals"].Evaluations(problem, 150, 0.01, 3000)
+    tree.run_tree(evals, tree.TreeSettings(population=50, constants=True), seed=1)
+    assert evals.evaluations == 150 and evals.best.rmse < 1e9
+    from benchmarks.gp.methods import RunResult, method_settings, run_constant, run_one
+
+    settings = method_settings("dag-es", bench["gp_defaults"], {}, constants=True)
+    assert settings.constants and -1 <= run_constant(3) <= 1
+    result = run_one(problem, "dag-es", 3, settings, budget=100, hit=0.01, max_candidates=2000)
+    assert isinstance(result, RunResult) and result.evaluations == 100
+    graph = LossGraph([Node("x"), Node("one"), Node("c"), Node("add", (0, 2)), Node("y", (3,))],
+                      max_size=8, language="symbolic_c")
+    from metapg_gp.genome.compile import CompiledGraph
+
+    ctx = problem.context.with_constant(0.25)
+    assert torch.allclose(CompiledGraph(graph).output("y", ctx), ctx.x + 0.25)
+
+
+def test_settings_are_chosen_written_and_read_back(tmp_path: Path) -> None:
+    out = runner.invoke(app, ["bench", "gp", "--part", "settings", "--runs", "1", "--budget",
+                              "40", "--functions", "koza-2", "--methods", "dag-es,tree",
+                              "--grid-sizes", "12", "--grid-lambdas", "2", "4",
+                              "--grid-tree-populations", "30", "--out", str(tmp_path)])
+    assert out.exit_code == 0, out.output
+    data = json.loads((tmp_path / "settings.json").read_text())
+    assert data["chosen"]["tree"] == {"population": 30}
+    assert data["chosen"]["dag-es"]["max_size"] == 12
+    assert data["provenance"]["functions"] == ["koza-2"] and len(data["provenance"]["grid"]) == 3
+    assert "re-run: python benchmarks/bench_gp.py --part settings" in out.output
+    run = runner.invoke(app, ["bench", "gp", "--runs", "1", "--budget", "30", "--functions",
+                              "nguyen-1", "--methods", "dag-es,tree", "--settings",
+                              str(tmp_path / "settings.json")])
+    assert run.exit_code == 0, run.output
+    assert "tree: TreeSettings(population=30" in run.output
+    assert f"(from {tmp_path / 'settings.json'})" in run.output

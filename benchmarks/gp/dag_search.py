@@ -14,6 +14,11 @@ size are distinct. Without it a population fills with copies of the two or three
 on the (error, size) front (``selNSGA2`` keeps equal individuals in list order, so parents
 over their neutral offspring) and the search stalls; ``metapg evolve --remutate`` (re-mutating
 repeated offspring) addresses the same collapse in the loss search.
+
+``loop = "es"`` runs the library's (1 + lambda)-ES instead
+(:class:`~metapg_gp.search.es.OnePlusLambda`, Miller's rule with neutral drift) on the RMSE
+alone, from the best of ``lambda`` random graphs. ``constants`` uses the language with a
+constant input ``c`` (``primitives/symbolic.py``), whose value the run's context carries.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from typing import Any
 from metapg_gp.genome.compile import CompiledGraph
 from metapg_gp.genome.graph import GraphError, LossGraph
 from metapg_gp.genome.trees import to_trees
+from metapg_gp.search.es import OnePlusLambda
 from metapg_gp.search.loop import (
     NSGA2Loop,
     distinct_pool,
@@ -35,7 +41,7 @@ from metapg_gp.search.loop import (
     union,
 )
 from metapg_gp.search.nsga import deap_classes, tournament
-from primitives.symbolic import LANGUAGE
+from primitives.symbolic import LANGUAGE, LANGUAGE_CONSTANTS
 
 from .evaluations import Evaluations, fitness_error
 
@@ -52,6 +58,9 @@ class DagSettings:
         mutation: ``paper`` (App. B) or ``active`` (steps until the active part changes,
             Goldman & Punch 2013; :func:`metapg_gp.genome.mutation.active_mutation`).
         tournament: Entrants per parent tournament (2: the paper's binary tournament).
+        loop: ``nsga2`` (Algorithm 1) or ``es`` (the (1 + lambda)-ES; ``population`` is then
+            lambda, and ``dedup`` and ``tournament`` do not apply).
+        constants: Graphs in the language with the constant input ``c``.
     """
 
     population: int = 100
@@ -59,6 +68,8 @@ class DagSettings:
     dedup: bool = False
     mutation: str = "paper"
     tournament: int = 2
+    loop: str = "nsga2"
+    constants: bool = False
 
 
 def expression_key(graph: LossGraph, evals: Evaluations) -> int:
@@ -107,10 +118,18 @@ def run_dag(evals: Evaluations, settings: DagSettings, seed: int) -> int:
             ind.fitness.values = (fitness_error(errors), float(len(ind.active())))
 
     mu = settings.population
+    mutate = graph_mutation(individual, rng, settings.mutation)
+    language = LANGUAGE_CONSTANTS if settings.constants else LANGUAGE
+    start = random_population(mu, rng, individual, language=language, size=settings.max_size)
+    if settings.loop == "es":
+        es: OnePlusLambda[Any] = OnePlusLambda(lam=mu, evaluate=evaluate, mutate=mutate)
+        result = es.run(start, stop=lambda: evals.done)
+        return len({key(ind) for ind in [*result.population, *result.offspring]})
+    if settings.loop != "nsga2":
+        raise ValueError(f"unknown loop {settings.loop!r}; expected nsga2 or es")
     loop: NSGA2Loop[Any] = NSGA2Loop(
-        mu=mu, evaluate=evaluate, mutate=graph_mutation(individual, rng, settings.mutation),
+        mu=mu, evaluate=evaluate, mutate=mutate,
         rng=rng, parents=functools.partial(tournament, rng=rng, size=settings.tournament),
         pool=distinct_pool(key, mu) if settings.dedup else union)
-    start = random_population(mu, rng, individual, language=LANGUAGE, size=settings.max_size)
     result = loop.run(start, stop=lambda: evals.done)
     return len({key(ind) for ind in result.population})

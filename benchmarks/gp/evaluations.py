@@ -9,6 +9,11 @@ answered from the cache and not counted (MetaPG's cache, paper Sec. 3.3 "Hashing
 both); DEAP's ``eaSimple`` already skips individuals left unchanged by variation, which are
 not candidates at all. A run ends at its first success, when its evaluation budget is spent,
 or (a guard against a population of clones) after ``max_candidates`` candidates.
+
+Every offspring a method makes is a candidate, so the cap counts both methods alike: the tree
+GP's copies that ``varAnd`` left unchanged (and DEAP would not re-evaluate) are counted with
+:meth:`Evaluations.unchanged`, as a DAG offspring with its parent's expression is counted on its
+cache hit. :attr:`Evaluations.end` says which rule ended a run.
 """
 
 from __future__ import annotations
@@ -82,6 +87,20 @@ class Evaluations:
         if self.success_at is None and errors.hit(self.hit):
             self.success_at = self.evaluations
         return errors
+
+    def unchanged(self) -> None:
+        """Count an offspring that variation left equal to its parent (not re-scored)."""
+        self.candidates += 1
+
+    @property
+    def end(self) -> str:
+        """What ended the run: ``success``, ``budget``, ``cap`` (the candidate guard) or
+        ``open`` (not done)."""
+        if self.success_at is not None:
+            return "success"
+        if self.evaluations >= self.budget:
+            return "budget"
+        return "cap" if self.candidates >= self.max_candidates else "open"
 
     @property
     def done(self) -> bool:

@@ -11,6 +11,13 @@ fit a one-input language. The targets of the DEAP functions are computed by DEAP
 
 Each problem's sample is drawn once from a generator seeded by the problem's name, so every
 run of both methods sees the same points.
+
+Settings are chosen on other functions, never reported (:data:`SETTINGS_NAMES`): Koza-2
+``x^5 - 2x^3 + x`` and Koza-3 ``x^6 - 2x^4 + x^2`` (Koza 1994, "Genetic Programming II"; 20
+points ``U[-1, 1]`` as in McDermott et al. 2012, "Genetic programming needs better
+benchmarks") and Keijzer-1 ``0.3 x sin(2 pi x)`` (Keijzer 2003, "Improving symbolic regression
+with interval arithmetic and linear scaling"; ``x`` in ``[-1, 1]`` step 0.1, 21 points). Koza-1
+(``x^4 + x^3 + x^2 + x``) is Nguyen-2 and Keijzer-4 is ``salustowicz_1d``, so neither is used.
 """
 
 from __future__ import annotations
@@ -78,20 +85,33 @@ SPECS: dict[str, _Spec] = {
                             lambda x: deap_gp.unwrapped_ball([x]), _grid(-2, 8)),
 }
 NAMES: tuple[str, ...] = tuple(SPECS)
+"""The reported functions."""
+
+SETTINGS_SPECS: dict[str, _Spec] = {
+    "koza-2": _Spec("x^5 - 2x^3 + x", lambda x: x**5 - 2 * x**3 + x, _uniform(-1, 1)),
+    "koza-3": _Spec("x^6 - 2x^4 + x^2", lambda x: x**6 - 2 * x**4 + x**2, _uniform(-1, 1)),
+    "keijzer-1": _Spec("0.3 x sin(2 pi x)", lambda x: 0.3 * x * math.sin(2 * math.pi * x),
+                       _grid(-1, 1, 21)),
+}
+SETTINGS_NAMES: tuple[str, ...] = tuple(SETTINGS_SPECS)
+"""The functions settings are chosen on (never reported)."""
 
 
 def make_problem(name: str) -> Problem:
-    """The problem ``name`` (one of :data:`NAMES`) with its fixed sample.
+    """The problem ``name`` (one of :data:`NAMES` or :data:`SETTINGS_NAMES`) with its fixed
+    sample.
 
     Args:
-        name: A key of :data:`SPECS`.
+        name: A key of :data:`SPECS` or :data:`SETTINGS_SPECS`.
 
     Raises:
         ValueError: unknown name.
     """
-    if name not in SPECS:
-        raise ValueError(f"unknown function {name!r}; expected one of: {', '.join(NAMES)}")
-    spec = SPECS[name]
+    specs = {**SPECS, **SETTINGS_SPECS}
+    if name not in specs:
+        raise ValueError(f"unknown function {name!r}; expected one of: "
+                         f"{', '.join(NAMES + SETTINGS_NAMES)}")
+    spec = specs[name]
     xs = spec.sample(random.Random(name))
     context = RegressionContext.from_points(xs)
     target = torch.tensor([[spec.fn(x)] for x in xs], dtype=torch.float64)
