@@ -377,3 +377,5 @@ def test_cli_fidelity(tmp_path: Path) -> None:
     assert again.exit_code == 0, again.output
     with RunStore.open(d) as store:
         assert len(store.logbook()) == 5
+    listed = runner.invoke(app, ["presets"])
+    assert listed.exit_code == 0 and "pendulum (eta 3, env pendulum" in listed.output

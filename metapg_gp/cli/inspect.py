@@ -83,7 +83,10 @@ def plot_cmd(run_dir: str = typer.Argument(..., help="Run directory.")) -> None:
 
 @user_errors
 def presets_cmd() -> None:
-    """List the run presets with their sizes and budgets."""
+    """List the run presets with their sizes and budgets, and the fidelity ladders."""
+    from metapg_gp.search.ladder import describe_ladders
     from metapg_gp.search.presets import describe_presets
 
     typer.echo(describe_presets())
+    typer.echo("\nfidelity ladders (--fidelity NAME; rung 0 the hurdle, rung 1 the run's budget):")
+    typer.echo(describe_ladders())

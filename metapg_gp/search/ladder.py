@@ -90,16 +90,15 @@ class Ladder:
         return len(self.rungs) + 1
 
 
+_PROVISIONAL = "Provisional rungs, to be chosen from the proxy measurement (metapg bench proxy)."
 LADDERS: Registry[Ladder] = Registry("fidelity ladder", {lad.name: lad for lad in (
     Ladder(name="pendulum", eta=3, env="pendulum", rungs=(
         Rung(budget="medium", seeds=5, protocol="train200-eval2000"),
         Rung(budget="paper", seeds=10, protocol="train200-eval2000")),
-        description="provisional: quick on S_train, then medium on 5 seeds, then the paper "
-                    "budget on 10 seeds (train200-eval2000, the proxy's reference)"),
+        description=_PROVISIONAL),
     Ladder(name="cartpole", eta=3, env="cartpole", rungs=(
         Rung(budget="medium", seeds=5), Rung(budget="paper", seeds=10)),
-        description="provisional: quick on S_train, then medium on 5 seeds, then the paper "
-                    "budget on 10 seeds"),
+        description=_PROVISIONAL),
 )})
 
 
