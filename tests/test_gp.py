@@ -208,6 +208,10 @@ def test_bench_gp_runs_end_to_end_and_prints_every_figure(tmp_path: Path) -> Non
     assert (tmp_path / "table.md").read_text().count("\n") == 2 + 6 + 1 + 2 + 3
     assert re.search(r"dag-dedup\s+\d+/4\s+\S+\s+\d/2\s+[\d.]+\s+\d/\d/\d", text)  # Fisher p
     assert {r["end"] for r in runs} <= {"success", "budget", "cap"}
+    merged = runner.invoke(app, ["bench", "gp", "--merge", str(tmp_path / "runs.csv")])
+    assert merged.exit_code == 0, merged.output
+    line = re.search(r"successes over all functions: .*", text)
+    assert line and line.group(0) in merged.output  # the same runs, the same report
     assert (tmp_path / "success_and_error.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -181,6 +181,32 @@ def markdown_table(columns: Sequence[str], rows: Sequence[Sequence[str]]) -> str
     return "\n".join("| " + " | ".join(r) + " |" for r in lines)
 
 
+def read_runs(paths: Sequence[str | Path]) -> list[RunResult]:
+    """The runs of ``runs.csv`` files (:func:`write_csv` of :class:`RunResult` rows), in order.
+
+    Args:
+        paths: The files (e.g. of two processes that ran different functions).
+    """
+    types = {f.name: f.type for f in dataclasses.fields(RunResult)}
+    out = []
+    for path in paths:
+        with Path(path).open(newline="") as f:
+            for row in csv.DictReader(f):
+                out.append(RunResult(**{k: _parse(v, str(types[k])) for k, v in row.items()}))
+    return out
+
+
+def _parse(text: str, kind: str) -> object:
+    """A CSV cell as the field's type (``int | None`` empty is None)."""
+    if kind == "str":
+        return text
+    if text == "":
+        return None
+    if kind == "bool":
+        return text == "True"
+    return int(text) if kind.startswith("int") else float(text)
+
+
 def write_csv(path: Path, rows: Sequence[object]) -> None:
     """Dataclass rows as CSV (one column per field)."""
     dicts = [dataclasses.asdict(r) for r in rows]  # type: ignore[call-overload]

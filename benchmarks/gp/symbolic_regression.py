@@ -98,6 +98,8 @@ class Args:
     """--part settings: ES lambdas tried"""
     grid_tree_populations: tuple[int, ...] = (100, 500)
     """--part settings: tree populations tried"""
+    merge: str = ""
+    """runs.csv files of earlier runs, comma-separated: report them together, run nothing"""
     out: str = ""
     """directory for the outputs (empty: print only)"""
 
@@ -166,6 +168,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise SystemExit(f"unknown method {bad[0]!r}; expected one of: {', '.join(METHODS)}")
+    if args.merge:
+        results = report.read_runs(args.merge.split(","))
+        cells: dict[tuple[str, str], list[RunResult]] = {}
+        for r in results:
+            cells.setdefault((r.function, r.method), []).append(r)
+        _report(results, [report.summarize(c) for c in cells.values()], args, None)
+        return 0
     functions = _functions(args)
     register_symbolic()
     if args.part == "settings":
@@ -190,7 +199,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"  {function:<15} {method:<10} {s.successes}/{s.runs} successes, "
                       f"median best RMSE {s.median_best_rmse:.3g}, {s.cpu_s:.0f} CPU s",
                       flush=True)
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    _report(results, summaries, args,
+            (time.perf_counter() - wall, time.process_time() - cpu))
+    return 0
+
+
+def _report(results: list[RunResult], summaries: list[report.Summary], args: Args,
+            spent: tuple[float, float] | None) -> None:
+    """Print the tables and the targets; write the outputs under ``args.out``."""
     print()
     print(report.format_table(report.COLUMNS, report.table_rows(summaries)))
     per_method = report.method_summaries(results, summaries)
@@ -200,7 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(report.format_table(report.METHOD_COLUMNS, report.method_rows(per_method)))
     for line in report.targets(per_method):
         print(f"target {line}")
-    print(f"wall {wall:.0f} s, CPU {cpu:.0f} s")
+    if spent is not None:
+        print(f"wall {spent[0]:.0f} s, CPU {spent[1]:.0f} s")
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
