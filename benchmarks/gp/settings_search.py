@@ -76,7 +76,9 @@ def score(runs: Sequence[RunResult]) -> dict[str, Any]:
 
 def choose(methods: Sequence[str], functions: Sequence[str],
            grids: Mapping[str, list[dict[str, int]]], run_cell: RunCell,
-           log: Callable[[str], object] = print
+           log: Callable[[str], object] = print,
+           on_method: Callable[[dict[str, dict[str, int]], list[dict[str, Any]]], object]
+           = lambda chosen, rows: None
            ) -> tuple[dict[str, dict[str, int]], list[dict[str, Any]]]:
     """Run every grid point of every method on every settings function and choose.
 
@@ -86,6 +88,8 @@ def choose(methods: Sequence[str], functions: Sequence[str],
         grids: Per method, its grid (:func:`grid`).
         run_cell: Runs one (function, method, settings) cell.
         log: Progress lines.
+        on_method: Called with the choices and rows so far after each method (e.g. to write
+            them, so a stopped search keeps its finished methods).
 
     Returns:
         The chosen settings per method and one row per grid point (its figures).
@@ -104,6 +108,7 @@ def choose(methods: Sequence[str], functions: Sequence[str],
             key = (-row["successes"], row["mean_log10_median_rmse"])
             if best is None or key < best:
                 best, chosen[method] = key, dict(point)
+        on_method(chosen, rows)
     return chosen, rows
 
 

@@ -41,6 +41,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from benchmarks.settings import command, parse_settings
 from metapg_gp.train.runtime import torch_threads
@@ -139,18 +140,23 @@ def _settings_part(args: Args, functions: list[str], methods: list[str]) -> int:
         settings = method_settings(method, _defaults(args), {method: point}, args.constants)
         return _runs(function, method, settings, args)
 
+    line = command("bench_gp", args)
+
+    def save(chosen: dict[str, dict[str, int]], rows: list[dict[str, Any]]) -> None:
+        if args.out:
+            settings_search.write(Path(args.out), chosen, rows, {
+                "command": line, "functions": functions, "runs": args.runs,
+                "budget": args.budget, "seeds": [args.seed, args.seed + args.runs - 1],
+                "hit": args.hit, "max_candidates": args.max_candidates,
+                "constants": args.constants})
+
     cpu = time.process_time()
     with torch_threads(1):
-        chosen, rows = settings_search.choose(methods, functions, grids, cell)
+        chosen, _ = settings_search.choose(methods, functions, grids, cell, on_method=save)
     print("\nchosen: " + "; ".join(f"{m} {chosen[m]}" for m in methods))
     print(f"CPU {time.process_time() - cpu:.0f} s")
-    line = command("bench_gp", args)
     if args.out:
-        settings_search.write(Path(args.out), chosen, rows, {
-            "command": line, "functions": functions, "runs": args.runs, "budget": args.budget,
-            "seeds": [args.seed, args.seed + args.runs - 1], "hit": args.hit,
-            "max_candidates": args.max_candidates, "constants": args.constants})
-        print(f"wrote {args.out}/settings.json, settings.md")
+        print(f"wrote {args.out}/settings.json, settings.md (after each method)")
     print(f"\nre-run: {line}")
     return 0
 
