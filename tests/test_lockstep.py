@@ -224,9 +224,11 @@ def _evaluate(policy, seeds: int, episodes: int = 10) -> np.ndarray:
 
 @pytest.mark.slow
 def test_lockstep_three_seeds_learn_pendulum() -> None:
-    """Paper settings (reward scale 5, alpha 1 in the graph), learning from step 1,000."""
+    """Paper settings (reward scale 5, alpha 1 in the graph), learning from step 1,000; 8,000
+    steps (measured 2026-12-17: mean returns -174, -184, -173 against this check's -400 and a
+    random policy's ~-1,200)."""
     hp = SACHyperparams(learning_starts=1000, reward_scale=5.0)
-    res = train_lockstep("sac", pendulum, [0, 1, 2], hp, total_steps=15_000, threads=1)
+    res = train_lockstep("sac", pendulum, [0, 1, 2], hp, total_steps=8_000, threads=1)
     assert res.status == (Status.OK,) * 3
     returns = _evaluate(res.policy, 3)
     assert np.all(returns > -400), returns

@@ -187,13 +187,15 @@ def evaluate(model: SAC, episodes: int = 10, seed: int = 1000) -> float:
 
 @pytest.mark.slow
 def test_evolved_sac_learns_pendulum() -> None:
-    """Paper settings (reward scale 5, alpha 1 in the graph), learning from step 1,000."""
+    """Paper settings (reward scale 5, alpha 1 in the graph), learning from step 1,000; 8,000
+    steps (measured 2026-12-17 on seeds 0, 1, 2: mean returns -178, -169, -176 against this
+    check's -400 and a random policy's ~-1,200)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one thread: robust on a shared CI box (no OpenMP spin-waits)
     try:
         model = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", reward_scale=5.0,
                            learning_starts=1000, batch_size=64, seed=0, device="cpu")
-        model.learn(15_000)
+        model.learn(8_000)
     finally:
         torch.set_num_threads(threads)
     assert model.status == Status.OK
