@@ -103,3 +103,13 @@ def test_bench_spread_prints_every_context_and_the_ranges(tmp_path, monkeypatch)
     assert "bitwise the same record" in out.output
     assert (tmp_path / "spread.json").exists() and "command: python benchmarks/bench_spread.py" \
         in (tmp_path / "spread.txt").read_text()
+
+
+def test_learning_margin_prints_each_trainers_returns_and_command(capsys) -> None:
+    from benchmarks.learning_margin import main
+
+    assert main(["--steps", "1020", "--seeds", "0", "1", "--hidden", "8"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"sb3 seed 1: mean return -\d+\.\d, \d+ CPU s", out)
+    assert re.search(r"lockstep seeds \[0, 1\]: mean returns -\d+\.\d, -\d+\.\d, \d+ CPU s", out)
+    assert "re-run: python benchmarks/learning_margin.py --steps 1020" in out
