@@ -48,7 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = parse_settings(Args, argv, __doc__)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from test_lockstep import _evaluate, pendulum  # the checks' own evaluation
+    from test_lockstep import mean_returns, pendulum  # the checks' own evaluation
     from test_train_sb3 import evaluate
 
     from metapg_gp.train.hyperparams import SACHyperparams
@@ -71,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             hp = SACHyperparams(learning_starts=1000, reward_scale=5.0, hidden=args.hidden)
             res = train_lockstep("sac", pendulum, list(args.seeds), hp, total_steps=args.steps,
                                  threads=1)
-            returns = _evaluate(res.policy, len(args.seeds))
+            returns = mean_returns(res.policy, len(args.seeds))
             print(f"  lockstep seeds {list(args.seeds)}: mean returns "
                   f"{', '.join(f'{r:.1f}' for r in returns)}, "
                   f"{time.process_time() - cpu:.0f} CPU s", flush=True)

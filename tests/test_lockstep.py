@@ -206,7 +206,7 @@ def test_policy_is_batched_over_seeds_and_bounded() -> None:
     assert all(len(r) == 0 for r in res.episode_returns)  # 110 < 200 steps per episode
 
 
-def _evaluate(policy, seeds: int, episodes: int = 10) -> np.ndarray:
+def mean_returns(policy, seeds: int, episodes: int = 10) -> np.ndarray:
     """Mean deterministic return of each seed's policy over ``episodes`` episodes."""
     envs = [[gym.make("Pendulum-v1") for _ in range(episodes)] for _ in range(seeds)]
     obs = np.stack([np.stack([e.reset(seed=1000 + k)[0] for k, e in enumerate(row)])
@@ -230,7 +230,7 @@ def test_lockstep_three_seeds_learn_pendulum() -> None:
     hp = SACHyperparams(learning_starts=1000, reward_scale=5.0)
     res = train_lockstep("sac", pendulum, [0, 1, 2], hp, total_steps=8_000, threads=1)
     assert res.status == (Status.OK,) * 3
-    returns = _evaluate(res.policy, 3)
+    returns = mean_returns(res.policy, 3)
     assert np.all(returns > -400), returns
 
 
