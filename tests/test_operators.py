@@ -4,7 +4,12 @@ graph, tournament size, neutral drift and de-duplication by fingerprint
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 import random
+import zlib
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -15,10 +20,13 @@ from hypothesis import strategies as st
 from metapg_gp.errors import ConfigError
 from metapg_gp.genome.mutation import (
     NODE_COUNTS,
+    NODE_MUTATION_PROB,
+    MutationPlan,
     active_mutation,
     active_part,
     get_mutation,
     mutate,
+    mutate_with_plan,
     relative_count,
     relative_mutation,
 )
@@ -58,6 +66,93 @@ def test_active_mutation_gives_back_the_last_mutant_when_steps_run_out() -> None
     assert child is parent
     with pytest.raises(ValueError, match="unknown mutation"):
         get_mutation("cgp")
+
+
+# ------------------------------------------------------- active mutation: the same draws, cheaper
+# active_mutation applies steps on inactive nodes without building a graph; this is the
+# step-by-step algorithm it replaced (every draw built and checked by mutate_with_plan), and
+# tests/data/mutation-equivalence.json the mutants the code before the change gave.
+EQUIVALENCE_DATA = Path(__file__).parent / "data" / "mutation-equivalence.json"
+
+
+def _reference_active_mutation(graph: Any, rng: random.Random, *, max_steps: int | None = None,
+                               max_tries: int = 100) -> Any:
+    before = active_part(graph)
+    child = graph
+    for _ in range(max_steps if max_steps is not None else 4 * len(graph)):
+        child = mutate_with_plan(child, rng, MutationPlan(
+            "node" if rng.random() < NODE_MUTATION_PROB else "edge", 1), max_tries=max_tries)
+        if active_part(child) != before:
+            return child
+    return child
+
+
+@functools.cache
+def _equivalence_parents() -> list[tuple[str, Any]]:
+    """Symbolic and actor-critic graphs of 16, 60 and 80 nodes: random, padded zoo losses
+    (mostly inactive) and random actor-critic ones whose active part is inconsistent (every
+    step retried; a symbolic graph is never inconsistent)."""
+    from primitives.symbolic import register_symbolic
+
+    register_symbolic()
+    out = []
+    for lang in ("symbolic", "actor_critic"):
+        for size in (16, 60, 80):
+            for seed in range(12):
+                rng = random.Random(seed * 7 + size)
+                if lang == "actor_critic" and size > 16 and seed % 3 == 2:
+                    g = pad(get_loss(("sac", "walker_perf")[seed % 2]), rng, size)
+                else:
+                    g = random_graph(rng, size=size, language=lang, consistent=seed % 4 != 3)
+                out.append((f"{lang}-{size}-{seed}", g))
+    for lang in ("actor_critic",):
+        for size in (16, 60):
+            found = 0
+            for seed in range(200):
+                g = random_graph(random.Random(seed), size=size, language=lang, consistent=False)
+                if not g.is_consistent:
+                    out.append((f"inconsistent-{lang}-{size}-{seed}", g))
+                    found += 1
+                    if found == 4:
+                        break
+    return out
+
+
+_OPERATORS: dict[str, Any] = {"active": active_mutation, "relative": relative_mutation,
+                              "paper": mutate}
+
+
+def _record() -> dict[str, list[Any]]:
+    """Per case: a digest of a chain of 4 mutants (drifted parents too) and the next draw."""
+    out: dict[str, list[Any]] = {}
+    for label, parent in _equivalence_parents():
+        for name, op in _OPERATORS.items():
+            for suffix, kw in (("", {}), ("-t1", {"max_tries": 1})):
+                case = f"{label}-{name}{suffix}"
+                rng, child, text = random.Random(zlib.crc32(case.encode())), parent, ""
+                for _ in range(4):
+                    child = op(child, rng, **kw)
+                    text += child.to_json()
+                out[case] = [hashlib.sha256(text.encode()).hexdigest()[:16], rng.random()]
+    return out
+
+
+def test_mutants_and_draws_are_those_of_the_code_before_the_fast_path() -> None:
+    recorded = json.loads(EQUIVALENCE_DATA.read_text())
+    assert _record() == recorded and len(recorded) == 480
+
+
+def test_active_mutation_is_the_step_by_step_algorithm_draw_for_draw() -> None:
+    options = [{}, {"max_tries": 1}, {"max_steps": 3}, {"max_steps": 0}]
+    for n, (label, parent) in enumerate(_equivalence_parents()[::2]):
+        kw: dict[str, Any] = options[n % len(options)]
+        fast, slow = random.Random(label), random.Random(label)
+        a = b = parent
+        for _ in range(3):  # drifted parents too
+            a, b = active_mutation(a, fast, **kw), _reference_active_mutation(b, slow, **kw)
+            assert a.nodes == b.nodes and (a is parent) == (b is parent), label
+            assert type(a) is type(b) and a.max_size == b.max_size
+            assert fast.getstate() == slow.getstate(), label
 
 
 def _ranked(rank: int, crowd: float) -> Any:

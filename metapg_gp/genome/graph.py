@@ -304,7 +304,17 @@ def infer_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet
     """
     shapes: list[Shape | None] = []
     errors: dict[int, str] = {}
-    for i, node in enumerate(nodes):
+    extend_shapes(nodes, pset, shapes, errors)
+    return shapes, errors
+
+
+def extend_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[Shape | None],
+                  errors: dict[int, str], stop: int | None = None) -> None:
+    """:func:`infer_shapes` going on from a prefix: ``shapes`` and ``errors`` hold what it
+    gives for ``nodes[:len(shapes)]`` (a node's shape depends only on earlier nodes); the
+    nodes up to ``stop`` (default: all) are appended to them in place."""
+    for i in range(len(shapes), len(nodes) if stop is None else stop):
+        node = nodes[i]
         if node.op in pset.inputs:
             shapes.append(pset.inputs[node.op].shape)
             continue
@@ -322,4 +332,3 @@ def infer_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet
             errors[i] = (f"{node.op}({', '.join(format_shape(shapes[a]) for a in node.args)})"
                          f": {exc}")
             shapes.append(None)
-    return shapes, errors

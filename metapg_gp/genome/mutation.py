@@ -28,8 +28,9 @@ import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from metapg_gp.genome.graph import LossGraph, Node
-from metapg_gp.genome.sampling import random_node
+from metapg_gp.genome.graph import LossGraph, Node, _arg_kinds_of, extend_shapes
+from metapg_gp.genome.sampling import _draw_node, _PrefixInfo, random_node
+from metapg_gp.language.kinds import Shape
 
 NODE_MUTATION_PROB = 0.5
 NODE_COUNTS = (1, 2, 4, 8, 16)
@@ -115,6 +116,10 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
     probability :data:`NODE_MUTATION_PROB`) or one edge re-pointed. Steps accumulate; the
     first mutant whose :func:`active_part` differs from ``graph``'s is returned.
 
+    A step that changes an inactive node is applied to the node list without building and
+    checking a graph (CGP implementations re-decode only when an active gene is hit); the
+    result and the draws are those of :func:`mutate_with_plan` step by step (see below).
+
     Args:
         graph: The parent (not modified).
         rng: The random source.
@@ -122,14 +127,89 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
             consistent mutant is then returned (its active part equal to the parent's).
         max_tries: Draws per step until it is consistent (as :func:`mutate_with_plan`).
     """
+    # Step by step, each draw of _node_mutation(count=1) or _edge_mutation is built by
+    # LossGraph.replace, kept when consistent, and ends the search when its active part
+    # changed. A draw that changes only an operation node no output reaches needs none of it:
+    # - the graph is valid (random_node keeps the node's kind and draws earlier arguments of
+    #   the kinds its op takes; an edge moves to an earlier input or operation of the
+    #   argument's kind), so replace never raises;
+    # - the active set and the active part are the current mutant's, hence the parent's (the
+    #   search goes on only while they are), so the search goes on;
+    # - consistency looks only at active nodes and outputs, whose shapes depend only on
+    #   active nodes: the draw is consistent exactly when the parent is. It is kept when the
+    #   parent is consistent and retried when not, as step by step.
+    # The draws are the same calls on the same node lists: node kinds never change (node
+    # mutation keeps them), and shapes come from extend_shapes, kept up to date from the
+    # first changed node on, as LossGraph's shape_ok and random_node's prefix compute them.
     before = active_part(graph)
-    child = graph
+    active = graph.active()
+    consistent = graph.is_consistent
+    pset = graph.pset
+    kinds = [graph.kind(i) for i in range(len(graph))]
+    op_list = list(graph.op_indices)
+    stop = graph.op_indices.stop
+    where = range(graph.n_inputs, len(graph))
+    nodes = list(graph.nodes)
+    shapes: list[Shape | None] = []  # of nodes[:len(shapes)]
+    errors: dict[int, str] = {}      # the inconsistent nodes among them
+    changed = False
+
+    def known(upto: int) -> None:
+        """Shapes and errors of ``nodes[:upto]`` (at least) in ``shapes`` and ``errors``."""
+        if len(shapes) < upto:
+            extend_shapes(nodes, pset, shapes, errors, upto)
+
+    def accept(new: list[Node], i: int) -> None:
+        """Make ``new`` (``nodes`` changed at ``i``) the current mutant."""
+        nonlocal nodes, changed
+        nodes, changed = new, True
+        if len(shapes) > i:
+            del shapes[i:]
+            for j in [j for j in errors if j >= i]:
+                del errors[j]
+
     for _ in range(max_steps if max_steps is not None else 4 * len(graph)):
-        child = mutate_with_plan(child, rng, MutationPlan(
-            "node" if rng.random() < NODE_MUTATION_PROB else "edge", 1), max_tries=max_tries)
-        if active_part(child) != before:
-            return child
-    return child
+        node_step = rng.random() < NODE_MUTATION_PROB
+        for _ in range(max_tries):
+            if node_step:  # _node_mutation(count=1)
+                if not op_list:
+                    i, new = len(nodes), list(nodes)  # no operation: the draw is the graph
+                else:
+                    i = rng.sample(op_list, 1)[0]
+                    known(i)
+                    info = _PrefixInfo.known(kinds[:i], shapes[:i],
+                                             [j not in errors for j in range(i)])
+                    new = list(nodes)
+                    new[i] = _draw_node(info, pset, rng, out_kind=kinds[i])
+            else:  # _edge_mutation
+                slots = [(i, k) for i in where for k in range(len(nodes[i].args))]
+                if not slots:
+                    continue
+                i, k = rng.choice(slots)
+                node = nodes[i]
+                kind = _arg_kinds_of(node.op, pset)[k]
+                last = min(i, stop)
+                known(last)
+                pool = [j for j in range(last) if kinds[j] is kind and j != node.args[k]
+                        and j not in errors]
+                if not pool:
+                    continue
+                args = list(node.args)
+                args[k] = rng.choice(pool)
+                new = list(nodes)
+                new[i] = Node(node.op, tuple(args))
+            if i < stop and i not in active:
+                if consistent:
+                    accept(new, i)
+                    break
+                continue
+            child = graph.replace(new)
+            if child.is_consistent:
+                if active_part(child) != before:
+                    return child
+                accept(new, i)
+                break
+    return graph.replace(nodes) if changed else graph
 
 
 def relative_count(count: int, active_ops: int, reference: int = REFERENCE_SIZE) -> int:

@@ -11,7 +11,7 @@ import random
 from collections.abc import Sequence
 
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph, Node, infer_shapes
-from metapg_gp.language.kinds import ShapeError, Tensor
+from metapg_gp.language.kinds import Shape, ShapeError, Tensor
 from metapg_gp.language.primitive_set import OpSpec, TypedPrimitiveSet
 from metapg_gp.language.registry import get_language
 
@@ -28,7 +28,13 @@ def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
     """
     nodes = list(prefix.nodes if isinstance(prefix, LossGraph) else prefix)
     pset = get_language(language)
-    info = _PrefixInfo(nodes, pset)
+    return _draw_node(_PrefixInfo(nodes, pset), pset, rng, consistent=consistent,
+                      out_kind=out_kind, tries=tries)
+
+
+def _draw_node(info: _PrefixInfo, pset: TypedPrimitiveSet, rng: random.Random, *,
+               consistent: bool = True, out_kind: type | None = None, tries: int = 50) -> Node:
+    """:func:`random_node` on a prefix's :class:`_PrefixInfo` (the same draws)."""
     ops = [op for op in pset.ops.values() if out_kind is None or op.out_kind is out_kind]
     for _ in range(tries):
         spec = rng.choice(ops)
@@ -75,11 +81,24 @@ def _fallback_node(ops: Sequence[OpSpec], info: _PrefixInfo, rng: random.Random)
 class _PrefixInfo:
     """Kinds and shapes of a node prefix, for drawing type- and shape-valid arguments."""
 
+    kinds: list[type]
+    shapes: Sequence[Shape | None]
+    ok: list[bool]
+
     def __init__(self, nodes: Sequence[Node], pset: TypedPrimitiveSet) -> None:
         self.kinds = [pset.inputs[n.op].kind if n.op in pset.inputs else pset.ops[n.op].out_kind
                       for n in nodes]
         self.shapes, errors = infer_shapes(nodes, pset)
         self.ok = [i not in errors for i in range(len(nodes))]
+
+    @classmethod
+    def known(cls, kinds: list[type], shapes: Sequence[Shape | None],
+              ok: list[bool]) -> _PrefixInfo:
+        """The info of a prefix whose kinds, shapes and consistency are already known (as
+        ``__init__`` would compute them)."""
+        info = cls.__new__(cls)
+        info.kinds, info.shapes, info.ok = kinds, shapes, ok
+        return info
 
     def by_kind(self, kind: type, consistent: bool) -> list[int]:
         """Indices of the nodes of ``kind`` (only shape-consistent ones with ``consistent``)."""
