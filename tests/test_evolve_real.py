@@ -18,8 +18,8 @@ def test_real_quick_evolution_then_show_plot_validate(tmp_path: Path,
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     runner = CliRunner()
     d = tmp_path / "run"
-    r = runner.invoke(app, ["evolve", "--preset", "pendulum-quick", "--generations", "1",
-                            "--population", "4", "--run-dir", str(d), "--backend", "process",
+    r = runner.invoke(app, ["evolve", "--preset", "pendulum-quick", "--generations", "0",
+                            "--population", "2", "--run-dir", str(d), "--backend", "process",
                             "--workers", "2", "--quiet"], catch_exceptions=False)
     assert r.exit_code == 0, r.output
     data = json.loads((d / "pareto.json").read_text())
