@@ -95,7 +95,7 @@ class LossGraph:
 
     def arg_kinds(self, i: int) -> tuple[type, ...]:
         """Kinds node ``i`` expects for its arguments."""
-        return _arg_kinds_of(self.nodes[i].op, self.pset)
+        return arg_kinds_of(self.nodes[i].op, self.pset)
 
     def _validate(self) -> None:
         pset = self.pset
@@ -119,7 +119,7 @@ class LossGraph:
                 continue
             if i < n - len(outputs) and node.op not in pset.ops:
                 raise GraphError(f"node {i}: unknown op {node.op!r}")
-            want = _arg_kinds_of(node.op, pset)  # one language lookup per graph, not per node
+            want = arg_kinds_of(node.op, pset)  # one language lookup per graph, not per node
             if len(node.args) != len(want):
                 raise GraphError(f"node {i} ({node.op}) takes {len(want)} arguments, "
                                  f"got {len(node.args)}")
@@ -286,7 +286,7 @@ def _kind_of(op: str, pset: TypedPrimitiveSet) -> type:
     return Tensor
 
 
-def _arg_kinds_of(op: str, pset: TypedPrimitiveSet) -> tuple[type, ...]:
+def arg_kinds_of(op: str, pset: TypedPrimitiveSet) -> tuple[type, ...]:
     """Kinds a node of ``op`` expects for its arguments."""
     if op in pset.ops:
         return pset.ops[op].in_kinds

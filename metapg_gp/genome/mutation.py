@@ -28,8 +28,8 @@ import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from metapg_gp.genome.graph import LossGraph, Node, _arg_kinds_of, extend_shapes
-from metapg_gp.genome.sampling import _draw_node, _PrefixInfo, random_node
+from metapg_gp.genome.graph import LossGraph, Node, arg_kinds_of, extend_shapes
+from metapg_gp.genome.sampling import PrefixInfo, draw_node, random_node
 from metapg_gp.language.kinds import Shape
 
 NODE_MUTATION_PROB = 0.5
@@ -177,17 +177,17 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
                 else:
                     i = rng.sample(op_list, 1)[0]
                     known(i)
-                    info = _PrefixInfo.known(kinds[:i], shapes[:i],
+                    info = PrefixInfo.known(kinds[:i], shapes[:i],
                                              [j not in errors for j in range(i)])
                     new = list(nodes)
-                    new[i] = _draw_node(info, pset, rng, out_kind=kinds[i])
+                    new[i] = draw_node(info, pset, rng, out_kind=kinds[i])
             else:  # _edge_mutation
                 slots = [(i, k) for i in where for k in range(len(nodes[i].args))]
                 if not slots:
                     continue
                 i, k = rng.choice(slots)
                 node = nodes[i]
-                kind = _arg_kinds_of(node.op, pset)[k]
+                kind = arg_kinds_of(node.op, pset)[k]
                 last = min(i, stop)
                 known(last)
                 pool = [j for j in range(last) if kinds[j] is kind and j != node.args[k]

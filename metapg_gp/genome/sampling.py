@@ -28,13 +28,13 @@ def random_node(prefix: LossGraph | Sequence[Node], rng: random.Random, *,
     """
     nodes = list(prefix.nodes if isinstance(prefix, LossGraph) else prefix)
     pset = get_language(language)
-    return _draw_node(_PrefixInfo(nodes, pset), pset, rng, consistent=consistent,
+    return draw_node(PrefixInfo(nodes, pset), pset, rng, consistent=consistent,
                       out_kind=out_kind, tries=tries)
 
 
-def _draw_node(info: _PrefixInfo, pset: TypedPrimitiveSet, rng: random.Random, *,
-               consistent: bool = True, out_kind: type | None = None, tries: int = 50) -> Node:
-    """:func:`random_node` on a prefix's :class:`_PrefixInfo` (the same draws)."""
+def draw_node(info: PrefixInfo, pset: TypedPrimitiveSet, rng: random.Random, *,
+              consistent: bool = True, out_kind: type | None = None, tries: int = 50) -> Node:
+    """:func:`random_node` on a prefix's :class:`PrefixInfo` (the same draws)."""
     ops = [op for op in pset.ops.values() if out_kind is None or op.out_kind is out_kind]
     for _ in range(tries):
         spec = rng.choice(ops)
@@ -55,7 +55,7 @@ def _draw_node(info: _PrefixInfo, pset: TypedPrimitiveSet, rng: random.Random, *
     return _fallback_node(ops, info, rng)
 
 
-def _fallback_node(ops: Sequence[OpSpec], info: _PrefixInfo, rng: random.Random) -> Node:
+def _fallback_node(ops: Sequence[OpSpec], info: PrefixInfo, rng: random.Random) -> Node:
     """A consistent node when random draws found none: the first op (declaration order) that
     a same-shape unary use, or the first consistent arguments, make valid."""
     for spec in ops:
@@ -78,7 +78,7 @@ def _fallback_node(ops: Sequence[OpSpec], info: _PrefixInfo, rng: random.Random)
     raise GraphError("the language has no operation that fits here")
 
 
-class _PrefixInfo:
+class PrefixInfo:
     """Kinds and shapes of a node prefix, for drawing type- and shape-valid arguments."""
 
     kinds: list[type]
@@ -93,7 +93,7 @@ class _PrefixInfo:
 
     @classmethod
     def known(cls, kinds: list[type], shapes: Sequence[Shape | None],
-              ok: list[bool]) -> _PrefixInfo:
+              ok: list[bool]) -> PrefixInfo:
         """The info of a prefix whose kinds, shapes and consistency are already known (as
         ``__init__`` would compute them)."""
         info = cls.__new__(cls)
@@ -112,7 +112,7 @@ def random_graph(rng: random.Random, *, size: int = DEFAULT_MAX_SIZE,
     nodes = [Node(n) for n in pset.input_names]
     for _ in range(size - len(nodes) - len(pset.outputs)):
         nodes.append(random_node(nodes, rng, language=language, consistent=consistent))
-    info = _PrefixInfo(nodes, pset)
+    info = PrefixInfo(nodes, pset)
     pool = info.by_kind(Tensor, consistent)
     for out in pset.output_names:
         nodes.append(Node(out, (rng.choice(pool),)))
