@@ -38,9 +38,13 @@ from metapg_gp.errors import ConfigError
 from metapg_gp.registry import Registry
 from metapg_gp.train.hyperparams import SACHyperparams
 
-# ~5-10x the CPU per seed-step of a lockstep SAC training on one thread (256x256: ~1.8 ms
-# per seed-step with 10 seeds; 64x64: ~0.5 ms), so only pathological candidates reach it.
-DEFAULT_CPU_S_PER_SEED_STEP = 0.01
+# A guard against pathological candidates, ~3x the CPU per seed-step of a lockstep SAC
+# training on one thread on the slowest host measured: on 2026-12-17's host SAC on Walker at
+# the paper budget (3 seeds, 256x256, batch 128) took 9.6 ms per seed-step and the paper's
+# `walker_perf` ran past the former 10 ms guard at 95 % of its training (calibrated on a host
+# 3x faster: 1.8 ms with 10 seeds there; 64x64: ~0.5 ms). An absolute limit depends on the
+# host; a limit relative to the warm start's measured cost would not (not built yet).
+DEFAULT_CPU_S_PER_SEED_STEP = 0.03
 
 
 def check_hyperparams(overrides: dict[str, Any], where: str) -> None:
