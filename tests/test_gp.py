@@ -205,7 +205,10 @@ def test_bench_gp_runs_end_to_end_and_prints_every_figure(tmp_path: Path) -> Non
     assert len(runs) == 12 and {r["method"] for r in runs} == {"dag", "dag-dedup", "tree"}
     assert all(int(r["evaluations"]) <= 200 for r in runs)
     assert len((tmp_path / "summary.csv").read_text().splitlines()) == 1 + 6
-    assert (tmp_path / "table.md").read_text().count("\n") == 2 + 6 + 1 + 2 + 3
+    table = (tmp_path / "table.md").read_text()
+    assert table.count("\n") == 2 + 6 + 1 + 2 + 3 + 2  # two tables, then the re-run line
+    assert table.splitlines()[-1].startswith(
+        "Re-run: `python benchmarks/bench_gp.py --part benchmark --runs 2 --budget 200")
     assert re.search(r"dag-dedup\s+\d+/4\s+\S+\s+\d/2\s+[\d.]+\s+\d/\d/\d", text)  # Fisher p
     assert {r["end"] for r in runs} <= {"success", "budget", "cap"}
     merged = runner.invoke(app, ["bench", "gp", "--merge", str(tmp_path / "runs.csv")])

@@ -232,7 +232,7 @@ def _report(results: list[RunResult], summaries: list[report.Summary], args: Arg
         (out / "table.md").write_text(
             report.markdown_table(report.COLUMNS, report.table_rows(summaries)) + "\n\n"
             + report.markdown_table(report.METHOD_COLUMNS, report.method_rows(per_method))
-            + "\n")
+            + f"\n\nRe-run: `{command('bench_gp', args)}`\n")
         report.plot(summaries, out / "success_and_error.png")
         print(f"wrote {out}/runs.csv, summary.csv, table.md, success_and_error.png")
     print(f"\nre-run: {command('bench_gp', args)}")
