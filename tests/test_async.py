@@ -4,14 +4,11 @@ on the surrogate evaluator."""
 from __future__ import annotations
 
 import json
-import signal
-import sqlite3
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from cli_helpers import METAPG, finished, kill_when, last_generation, nothing_redone, resume
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
@@ -91,16 +88,6 @@ def test_async_on_the_process_backend(tmp_path: Path) -> None:
     assert runner.invoke(app, ["show", str(d)]).exit_code == 0
 
 
-def _last_generation(db: Path) -> int:
-    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
-    try:
-        return con.execute("SELECT MAX(generation) FROM generations").fetchone()[0] or -1
-    except sqlite3.OperationalError:
-        return -1
-    finally:
-        con.close()
-
-
 def test_async_kill9_then_resume_loses_nothing(tmp_path: Path) -> None:
     """SIGKILL between two checkpoints of a real ``metapg evolve --schedule async``
     (serial backend, slowed surrogate); ``metapg resume`` redoes no finished evaluation and
@@ -110,31 +97,14 @@ def test_async_kill9_then_resume_loses_nothing(tmp_path: Path) -> None:
     ref = tmp_path / "ref"
     assert runner.invoke(app, ["evolve", "--run-dir", str(ref), *args]).exit_code == 0
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "metapg_gp.cli", "evolve", "--run-dir",
-                             str(killed), *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (killed / "run.sqlite").exists() and _last_generation(killed / "run.sqlite") >= 1:
-                time.sleep(0.25)  # one or two more evaluations past the checkpoint
-                break
-            time.sleep(0.01)
-        else:
-            pytest.fail(f"the run never reached generation 1: {proc.stderr.read()}")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    with sqlite3.connect(killed / "run.sqlite") as con:
-        before = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
-    assert _last_generation(killed / "run.sqlite") < 4
-    res = subprocess.run([sys.executable, "-m", "metapg_gp.cli", "resume", str(killed),
-                          "--backend", "serial", "--quiet"], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
-    with sqlite3.connect(killed / "run.sqlite") as con:
-        after = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
-    assert all(after[k] == t for k, t in before.items()), "a finished evaluation was redone"
+    db = killed / "run.sqlite"
+    kill_when([*METAPG, "evolve", "--run-dir", str(killed), *args],
+              lambda: last_generation(db) >= 1, "generation 1",
+              settle=0.25)  # one or two more evaluations past the checkpoint
+    before = finished(db)
+    assert last_generation(db) < 4
+    resume(killed)
+    nothing_redone(before, finished(db))
     with RunStore.open(killed) as a, RunStore.open(ref) as b:
         assert rows(a.logbook()) == rows(b.logbook())
     fronts = [json.loads((d / "pareto.json").read_text())["members"] for d in (killed, ref)]

@@ -7,14 +7,18 @@ drop that flag to run the same checks with the real ``metapg_gp.scoring.evaluate
 from __future__ import annotations
 
 import json
-import signal
-import sqlite3
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
+from cli_helpers import (
+    METAPG,
+    finished,
+    kill_when,
+    last_generation,
+    nothing_redone,
+    read_store,
+    resume,
+)
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
@@ -129,16 +133,9 @@ def test_process_backend_matches_serial(tmp_path: Path) -> None:
 
 def _store_state(db: Path) -> tuple[int, dict[int, int]]:
     """Last finished generation and evaluations per generation (-1, {} while being created)."""
-    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
-    try:
-        last = con.execute("SELECT MAX(generation) FROM generations").fetchone()[0]
-        counts = dict(con.execute("SELECT generation, COUNT(*) FROM evaluations WHERE "
-                                  "source='evaluated' GROUP BY generation").fetchall())
-    except sqlite3.OperationalError:  # the driver has not created the tables yet
-        return -1, {}
-    finally:
-        con.close()
-    return (-1 if last is None else last), counts
+    counts = read_store(db, "SELECT generation, COUNT(*) FROM evaluations WHERE "
+                            "source='evaluated' GROUP BY generation")
+    return last_generation(db), dict(counts)
 
 
 @pytest.mark.slow
@@ -154,36 +151,20 @@ def test_sigkill_mid_generation_then_resume(tmp_path: Path) -> None:
     target = next(g for g, n in enumerate(evals) if g >= 1 and n >= 3)  # room to land inside
 
     killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "metapg_gp.cli", "evolve", "--run-dir", str(killed), *args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (killed / "run.sqlite").exists():
-                last, counts = _store_state(killed / "run.sqlite")
-                if last == target - 1 and counts.get(target, 0) >= 1:
-                    break
-            time.sleep(0.01)
-        else:
-            pytest.fail(f"never saw generation {target} start: {proc.stderr.read()}")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    last, counts = _store_state(killed / "run.sqlite")
-    assert last == target - 1 and 1 <= counts[target] < evals[target], "killed mid-generation"
-    con = sqlite3.connect(killed / "run.sqlite")
-    before = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
-    con.close()
+    db = killed / "run.sqlite"
 
-    res = subprocess.run([sys.executable, "-m", "metapg_gp.cli", "resume", str(killed),
-                          "--backend", "serial", "--quiet"], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
-    con = sqlite3.connect(killed / "run.sqlite")
-    after = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
-    con.close()
-    assert all(after[k] == t for k, t in before.items()), "a finished evaluation was redone"
+    def started() -> bool:
+        last, counts = _store_state(db)
+        return last == target - 1 and counts.get(target, 0) >= 1
+
+    kill_when([*METAPG, "evolve", "--run-dir", str(killed), *args], started,
+              f"generation {target} start")
+    last, counts = _store_state(db)
+    assert last == target - 1 and 1 <= counts[target] < evals[target], "killed mid-generation"
+    before = finished(db)
+    resume(killed)
+    after = finished(db)
+    nothing_redone(before, after)
     assert log_rows(killed) == log_rows(ref)
     assert front(killed) == front(ref)
-    assert len(after) == len(dict(sqlite3.connect(ref / "run.sqlite").execute(
-        "SELECT key, created FROM evaluations").fetchall()))
+    assert len(after) == len(finished(ref / "run.sqlite"))

@@ -6,17 +6,21 @@ command line."""
 from __future__ import annotations
 
 import json
-import signal
-import sqlite3
-import subprocess
-import sys
-import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 import pytest
-from cli_helpers import SURROGATE, one_line_error
+from cli_helpers import (
+    METAPG,
+    SURROGATE,
+    finished,
+    kill_when,
+    last_generation,
+    nothing_redone,
+    one_line_error,
+    resume,
+)
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
@@ -295,16 +299,6 @@ def test_resume_after_a_crash_equals_an_uninterrupted_run(tmp_path: Path) -> Non
     assert fronts == ref_fronts
 
 
-def _last_generation(db: Path) -> int:
-    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
-    try:
-        return con.execute("SELECT MAX(generation) FROM generations").fetchone()[0] or -1
-    except sqlite3.OperationalError:
-        return -1
-    finally:
-        con.close()
-
-
 @pytest.mark.slow
 def test_kill9_then_resume_keeps_every_rungs_records(tmp_path: Path) -> None:
     """SIGKILL of a real ``metapg evolve --fidelity pendulum`` (serial backend, slowed
@@ -317,34 +311,17 @@ def test_kill9_then_resume_keeps_every_rungs_records(tmp_path: Path) -> None:
     r = runner.invoke(app, ["evolve", "--run-dir", str(ref), *args])
     assert r.exit_code == 0, r.output
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "metapg_gp.cli", "evolve", "--run-dir",
-                             str(killed), *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (killed / "run.sqlite").exists() and _last_generation(killed / "run.sqlite") >= 2:
-                time.sleep(0.25)  # one or two more evaluations past the checkpoint
-                break
-            time.sleep(0.01)
-        else:
-            pytest.fail(f"the run never reached generation 2: {proc.stderr.read()}")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    assert _last_generation(killed / "run.sqlite") < 5
-    with sqlite3.connect(killed / "run.sqlite") as con:
-        before = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
+    db = killed / "run.sqlite"
+    kill_when([*METAPG, "evolve", "--run-dir", str(killed), *args],
+              lambda: last_generation(db) >= 2, "generation 2",
+              settle=0.25)  # one or two more evaluations past the checkpoint
+    assert last_generation(db) < 5
+    before = finished(db)
     with RunStore.open(ref) as store:
         specs = RungSpecs(EvolutionConfig.from_dict(store.config))
     assert any(specs.rung_of(k) >= 2 for k in before), "killed before any promotion"
-    res = subprocess.run([sys.executable, "-m", "metapg_gp.cli", "resume", str(killed),
-                          "--backend", "serial", "--quiet"], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
-    with sqlite3.connect(killed / "run.sqlite") as con:
-        after = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
-    assert all(after[k] == t for k, t in before.items()), "a finished evaluation was redone"
+    resume(killed)
+    nothing_redone(before, finished(db))
     with RunStore.open(killed) as a, RunStore.open(ref) as b:
         assert rows(a.logbook()) == rows(b.logbook())
         assert keys_by_rung(a, specs) == keys_by_rung(b, specs)

@@ -8,16 +8,14 @@ from __future__ import annotations
 import csv
 import json
 import os
-import signal
-import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from cli_helpers import finished, kill_when
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from typer.testing import CliRunner
@@ -291,33 +289,14 @@ def test_killed_reproduction_resumes_without_rerunning_cells(
     cmd = [sys.executable, "-m", "metapg_gp.cli", "reproduce", "scores", "--env", "pendulum",
            "--seeds", "2", "--budget", "tiny-repro", "--backend", "serial", "--run-dir",
            str(run), "--out", str(tmp_path / "out")]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env=plugin_env)
-    deadline = time.monotonic() + 180
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            db = run / "run.sqlite"
-            if db.exists():
-                try:
-                    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as con:
-                        n = con.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0]
-                except sqlite3.OperationalError:
-                    n = 0
-                if n >= 1:
-                    break
-            time.sleep(0.02)
-        else:
-            pytest.fail(f"no cell finished: {proc.stderr.read() if proc.stderr else ''}")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    with sqlite3.connect(run / "run.sqlite") as con:
-        before = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
+    db = run / "run.sqlite"
+    kill_when(cmd, lambda: len(finished(db)) >= 1, "a finished cell", timeout=180,
+              env=plugin_env)
+    before = finished(db)
     assert 1 <= len(before) < 3, "killed before the last cell"
     res = subprocess.run(cmd, capture_output=True, text=True, env=plugin_env, timeout=300)
     assert res.returncode == 0, res.stderr
-    with sqlite3.connect(run / "run.sqlite") as con:
-        after = dict(con.execute("SELECT key, created FROM evaluations").fetchall())
+    after = finished(db)
     assert len(after) == 3 and all(after[k] == t for k, t in before.items())
     assert "| perf | Pareto 1: Best performer | ok |" in res.stdout
 
