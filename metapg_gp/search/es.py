@@ -14,7 +14,8 @@ inactive genes, or change the expression without changing its score). Single-obj
 score is ``score(individual)`` (larger is better; by default the first weighted fitness value,
 ``fitness.wvalues[0]``, so a minimized error works as it is).
 
-The loop keeps :class:`~metapg_gp.search.loop.NSGA2Loop`'s conventions: ``evaluate`` sets the
+The loop is a :class:`~metapg_gp.search.generations.GenerationalLoop`, with
+:class:`~metapg_gp.search.loop.NSGA2Loop`'s conventions: ``evaluate`` sets the
 fitness of a batch and may leave the rest of it unset once a budget is spent (only evaluated
 offspring compete; ``stop`` ends the run at the generation's end); :meth:`OnePlusLambda.run`
 takes ``P_0``, ``stop`` and ``generations`` and returns a
@@ -26,11 +27,11 @@ come from the mutation only, so a run is reproducible by the mutation's ``rng``.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, Generic
+from typing import Any
 
 from deap import tools
 
-from metapg_gp.search.loop import Ind, LoopResult
+from metapg_gp.search.generations import GenerationalLoop, Ind, LoopResult
 
 
 def first_weighted_value(individual: Any) -> float:
@@ -38,7 +39,7 @@ def first_weighted_value(individual: Any) -> float:
     return float(individual.fitness.wvalues[0])
 
 
-class OnePlusLambda(Generic[Ind]):
+class OnePlusLambda(GenerationalLoop[Ind]):
     """Miller's (1 + lambda)-ES with neutral drift (see the module docstring).
 
     :meth:`run` does it all; :meth:`initialize` (generation 0) and :meth:`step` (one more
@@ -68,19 +69,14 @@ class OnePlusLambda(Generic[Ind]):
                  on_generation: Sequence[Callable[[OnePlusLambda[Ind]], object]] = ()) -> None:
         if lam < 1:
             raise ValueError(f"lambda (offspring per generation) must be at least 1, got {lam}")
+        super().__init__(evaluate=evaluate, mutate=mutate, stats=stats,
+                         on_generation=on_generation)
         self.lam = lam
-        self.evaluate = evaluate
-        self.mutate = mutate
         self.score = score
-        self.stats = stats
-        self.on_generation = list(on_generation)
         self.parent: Ind | None = None
         self.offspring: list[Ind] = []
-        self.generation = -1
         self.replacements = 0
         self.neutral = 0
-        self.logbook = tools.Logbook()
-        self.logbook.header = ["gen", "nevals", *(stats.fields if stats else [])]
 
     def initialize(self, population: Sequence[Ind]) -> None:
         """Generation 0: Eval(P_0); the parent is its first best evaluated individual.
@@ -94,7 +90,7 @@ class OnePlusLambda(Generic[Ind]):
         evaluated = [ind for ind in batch if ind.fitness.valid]
         if evaluated:
             self.parent = max(evaluated, key=self.score)  # max keeps the first of equals
-        self._record(evaluated)
+        self._record_generation(evaluated)
 
     def step(self) -> None:
         """One generation: lambda mutants of the parent; the first best replaces the parent
@@ -112,37 +108,20 @@ class OnePlusLambda(Generic[Ind]):
                 self.replacements += 1
                 self.neutral += child == parent
                 self.parent = best
-        self._record(evaluated)
+        self._record_generation(evaluated)
 
-    def run(self, population: Sequence[Ind] = (), *, stop: Callable[[], bool] = lambda: False,
-            generations: int | None = None) -> LoopResult[Ind]:
-        """Initialize from ``population`` (unless done already), then step until ``stop()`` is
-        true or generation ``generations`` is done (both checked between generations).
+    def can_step(self) -> bool:
+        """Whether generation 0 left an evaluated parent."""
+        return self.parent is not None
 
-        Args:
-            population: ``P_0``.
-            stop: The run's budget test (e.g. evaluations spent, a target found).
-            generations: The last generation (None: until ``stop``).
-        """
-        if self.generation < 0:
-            if not population:
-                raise ValueError("an initial population is needed to start a run")
-            self.initialize(population)
-        while (self.parent is not None and not stop()
-               and (generations is None or self.generation < generations)):
-            self.step()
+    def result(self) -> LoopResult[Ind]:
+        """``[parent]`` as the population, the last offspring, ``t`` and the logbook."""
         return LoopResult([] if self.parent is None else [self.parent], self.offspring,
                           self.generation, self.logbook)
 
-    def _record(self, evaluated: Sequence[Ind]) -> None:
-        row: dict[str, Any] = {"gen": self.generation, "nevals": len(evaluated)}
-        if self.stats is not None:
-            alive = [*([] if self.parent is None else [self.parent]),
-                     *(ind for ind in evaluated if ind is not self.parent)]
-            row.update(self.stats.compile(alive) if alive else dict.fromkeys(self.stats.fields))
-        self.logbook.record(**row)
-        for hook in self.on_generation:
-            hook(self)
-
+    def _record_generation(self, evaluated: Sequence[Ind]) -> None:
+        alive = [*([] if self.parent is None else [self.parent]),
+                 *(ind for ind in evaluated if ind is not self.parent)]
+        self._record(len(evaluated), alive)
 
 __all__ = ["OnePlusLambda", "first_weighted_value"]

@@ -27,24 +27,15 @@ from __future__ import annotations
 import functools
 import random
 from collections.abc import Callable, Hashable, Sequence
-from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any
 
-from deap import base, tools
+from deap import tools
 
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.genome.mutation import get_mutation
 from metapg_gp.genome.sampling import pad, random_graph
+from metapg_gp.search.generations import GenerationalLoop, HasFitness, Ind, LoopResult
 from metapg_gp.search.nsga import assign_rank_crowding, binary_tournament, rank_and_select
-
-
-class HasFitness(Protocol):
-    """An individual: anything with a DEAP fitness (``creator`` classes have one)."""
-
-    fitness: base.Fitness
-
-
-Ind = TypeVar("Ind", bound=HasFitness)
 
 Pool = Callable[[list[Ind], list[Ind]], list[Ind]]
 """``R`` from ``(P, Q)``: the individuals environmental selection chooses from."""
@@ -148,17 +139,7 @@ def distinct_pool(key: Callable[[Ind], Hashable], k: int) -> Pool[Ind]:
 
 
 # ---------------------------------------------------------------------------- the loop
-@dataclass
-class LoopResult(Generic[Ind]):
-    """Where a run stopped: ``P_t`` and ``Q_t`` of the last generation ``t``, the logbook."""
-
-    population: list[Ind]
-    offspring: list[Ind]
-    generation: int
-    logbook: tools.Logbook
-
-
-class NSGA2Loop(Generic[Ind]):
+class NSGA2Loop(GenerationalLoop[Ind]):
     """Algorithm 1 on NSGA-II, mutation only (see the module docstring).
 
     :meth:`run` does it all; :meth:`initialize` (generation 0) and :meth:`step` (one more
@@ -197,19 +178,14 @@ class NSGA2Loop(Generic[Ind]):
                  on_generation: Sequence[Callable[[NSGA2Loop[Ind]], object]] = ()) -> None:
         if mu < 1:
             raise ValueError(f"the population size must be at least 1, got {mu}")
+        super().__init__(evaluate=evaluate, mutate=mutate, stats=stats,
+                         on_generation=on_generation)
         self.mu = mu
-        self.evaluate = evaluate
-        self.mutate = mutate
         self.parents = parents or functools.partial(binary_tournament, rng=rng)
         self.select = select
         self.pool = pool
-        self.stats = stats
-        self.on_generation = list(on_generation)
         self.population: list[Ind] = []
         self.offspring: list[Ind] = []
-        self.generation = -1
-        self.logbook = tools.Logbook()
-        self.logbook.header = ["gen", "nevals", *(stats.fields if stats else [])]
 
     def vary(self, parents: Sequence[Ind]) -> list[Ind]:
         """The offspring of ``parents``: one mutant each, in order (mutation only, App. B)."""
@@ -225,12 +201,12 @@ class NSGA2Loop(Generic[Ind]):
         self.population = list(population)
         self.evaluate(self.population)
         if not all(ind.fitness.valid for ind in self.population):
-            self._record(self.population)  # the budget ended within P_0: no offspring
+            self._record_generation(self.population)  # the budget ended within P_0: no offspring
             return
         assign_rank_crowding(self.population)  # the tournament reads them (selection sets them)
         self.offspring = self.vary(self.parents(self.population, len(self.population)))
         self.evaluate(self.offspring)
-        self._record(self.population + self.offspring)
+        self._record_generation(self.population + self.offspring)
 
     def step(self) -> None:
         """One generation t >= 1 (Alg. 1 lines 5-8): R = pool(P, Q); P = RankAndSelect(R);
@@ -239,37 +215,15 @@ class NSGA2Loop(Generic[Ind]):
         self.population = self.select(self.pool(self.population, self.offspring), self.mu)
         self.offspring = self.vary(self.parents(self.population, len(self.population)))
         self.evaluate(self.offspring)
-        self._record(self.offspring)
+        self._record_generation(self.offspring)
 
-    def run(self, population: Sequence[Ind] = (), *, stop: Callable[[], bool] = lambda: False,
-            generations: int | None = None) -> LoopResult[Ind]:
-        """Initialize from ``population`` (unless generation 0 is done already, e.g. restored),
-        then step until ``stop()`` is true or generation ``generations`` is done; both are
-        checked at generation boundaries only.
-
-        Args:
-            population: ``P_0``.
-            stop: The run's budget test (e.g. evaluations spent, a target found).
-            generations: The last generation (None: until ``stop``).
-        """
-        if self.generation < 0:
-            if not population:
-                raise ValueError("an initial population is needed to start a run")
-            self.initialize(population)
-        while not stop() and (generations is None or self.generation < generations):
-            self.step()
+    def result(self) -> LoopResult[Ind]:
+        """``P_t``, ``Q_t``, ``t`` and the logbook."""
         return LoopResult(self.population, self.offspring, self.generation, self.logbook)
 
-    def _record(self, evaluated: Sequence[Any]) -> None:
-        nevals = sum(1 for ind in evaluated if ind.fitness.valid)
-        row: dict[str, Any] = {"gen": self.generation, "nevals": nevals}
-        if self.stats is not None:
-            alive = [ind for ind in self.population + self.offspring if ind.fitness.valid]
-            row.update(self.stats.compile(alive) if alive else dict.fromkeys(self.stats.fields))
-        self.logbook.record(**row)
-        for hook in self.on_generation:
-            hook(self)
-
+    def _record_generation(self, evaluated: Sequence[Ind]) -> None:
+        alive = [ind for ind in self.population + self.offspring if ind.fitness.valid]
+        self._record(sum(1 for ind in evaluated if ind.fitness.valid), alive)
 
 __all__ = ["HasFitness", "LoopResult", "NSGA2Loop", "Pool", "as_individual", "distinct_pool",
            "graph_mutation", "random_population", "union", "warm_start_population"]
