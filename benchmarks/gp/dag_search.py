@@ -15,6 +15,10 @@ on the (error, size) front (``selNSGA2`` keeps equal individuals in list order, 
 over their neutral offspring) and the search stalls; ``metapg evolve --remutate`` (re-mutating
 repeated offspring) addresses the same collapse in the loss search.
 
+``crossover`` makes that share of the NSGA-II offspring by the library's cone crossover (a
+parent's active node replaced by a same-shaped active node of the next parent with all it
+reads; :mod:`metapg_gp.genome.crossover`) instead of mutation.
+
 ``loop = "es"`` runs the library's (1 + lambda)-ES instead
 (:class:`~metapg_gp.search.es.OnePlusLambda`, Miller's rule with neutral drift) on the RMSE
 alone, from the best of ``lambda`` random graphs. ``constants`` uses the language with a
@@ -36,6 +40,7 @@ from metapg_gp.search.es import OnePlusLambda
 from metapg_gp.search.loop import (
     NSGA2Loop,
     distinct_pool,
+    graph_crossover,
     graph_mutation,
     random_population,
     union,
@@ -61,6 +66,8 @@ class DagSettings:
         loop: ``nsga2`` (Algorithm 1) or ``es`` (the (1 + lambda)-ES; ``population`` is then
             lambda, and ``dedup`` and ``tournament`` do not apply).
         constants: Graphs in the language with the constant input ``c``.
+        crossover: The share of NSGA-II offspring made by the cone crossover of a parent with
+            the next one (:func:`~metapg_gp.search.loop.graph_crossover`); 0: mutation only.
     """
 
     population: int = 100
@@ -70,6 +77,7 @@ class DagSettings:
     tournament: int = 2
     loop: str = "nsga2"
     constants: bool = False
+    crossover: float = 0.0
 
 
 def expression_key(graph: LossGraph, evals: Evaluations) -> int:
@@ -130,6 +138,8 @@ def run_dag(evals: Evaluations, settings: DagSettings, seed: int) -> int:
     loop: NSGA2Loop[Any] = NSGA2Loop(
         mu=mu, evaluate=evaluate, mutate=mutate,
         rng=rng, parents=functools.partial(tournament, rng=rng, size=settings.tournament),
-        pool=distinct_pool(key, mu) if settings.dedup else union)
+        pool=distinct_pool(key, mu) if settings.dedup else union,
+        crossover=graph_crossover(individual, rng, mutate) if settings.crossover else None,
+        cxpb=settings.crossover)
     result = loop.run(start, stop=lambda: evals.done)
     return len({key(ind) for ind in result.population})

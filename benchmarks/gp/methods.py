@@ -11,6 +11,8 @@ Methods (the DAG ones are LossGraphs in the symbolic language, ``dag_search.py``
 - ``dag-cgp``: active mutation (Goldman & Punch 2013), one per expression (neutral drift),
   tournament of ``tournament``;
 - ``dag-rel``: as ``dag-cgp`` with the mutation sized to the active graph (``relative``);
+- ``dag-cx``: as ``dag-cgp`` with half the offspring made by the cone crossover (the DAG form
+  of subtree crossover; :data:`CROSSOVER_SHARE`, fixed, not a tuned setting);
 - ``dag-es``: Miller's (1 + lambda)-ES with neutral drift on the RMSE, active mutation;
 - ``dag-es-rel``: the (1 + lambda)-ES with the ``relative`` mutation;
 - ``tree``: DEAP's tree GP with Koza's settings (``tree_search.py``).
@@ -41,11 +43,15 @@ DAG_METHODS: dict[str, dict[str, Any]] = {
     "dag-dedup": {"mutation": "paper", "dedup": True},
     "dag-cgp": {"mutation": "active", "dedup": True},
     "dag-rel": {"mutation": "relative", "dedup": True},
+    "dag-cx": {"mutation": "active", "dedup": True, "crossover": 0.5},
     "dag-es": {"mutation": "active", "loop": "es"},
     "dag-es-rel": {"mutation": "relative", "loop": "es"},
 }
 METHODS: tuple[str, ...] = (*DAG_METHODS, "tree")
-TUNED = ("dag-cgp", "dag-rel")
+CROSSOVER_SHARE = DAG_METHODS["dag-cx"]["crossover"]
+"""``dag-cx``'s share of crossover offspring: 0.5, DEAP's ``cxpb`` in its GP examples and the
+middle of the 0.3-0.7 that Kalkreuth et al. (2017) tried for subgraph crossover."""
+TUNED = ("dag-cgp", "dag-rel", "dag-cx")
 """The NSGA-II methods whose tournament size is a setting (``dag``/``dag-dedup`` keep App. B's
 binary tournament)."""
 SETTING_NAMES = ("population", "max_size", "tournament")

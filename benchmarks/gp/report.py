@@ -220,6 +220,7 @@ LABELS = {"dag": "DAG + NSGA-II (MetaPG, Alg. 1)",
           "dag-dedup": "DAG + NSGA-II, one per expression",
           "dag-cgp": "DAG + NSGA-II, active mutation, one per expression",
           "dag-rel": "DAG + NSGA-II, relative mutation, one per expression",
+          "dag-cx": "DAG + NSGA-II, active mutation and cone crossover, one per expression",
           "dag-es": "DAG + (1+lambda)-ES, active mutation",
           "dag-es-rel": "DAG + (1+lambda)-ES, relative mutation",
           "tree": "DEAP tree GP (Koza)"}

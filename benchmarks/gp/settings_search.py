@@ -40,7 +40,7 @@ def grid(method: str, sizes: Sequence[int], populations: Sequence[int],
         method: A benchmark method.
         sizes: Graph sizes (DAG methods).
         populations: NSGA-II populations.
-        tournaments: Tournament sizes (``dag-cgp``, ``dag-rel``).
+        tournaments: Tournament sizes (``dag-cgp``, ``dag-rel``, ``dag-cx``).
         lambdas: Offspring per generation of the ES methods.
         tree_populations: The tree GP's populations.
     """

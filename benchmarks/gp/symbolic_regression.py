@@ -8,10 +8,10 @@ functions that are never reported (``settings_search.py``), ``--settings FILE`` 
   ``problems.py``) and each method, ``runs`` independent runs (seeds ``seed`` ..
   ``seed + runs - 1``), each stopped at its first success or when ``budget`` evaluations are
   spent:
-  - ``dag``, ``dag-dedup``, ``dag-cgp``, ``dag-rel``, ``dag-es``, ``dag-es-rel``: LossGraphs
-    in the ``"symbolic"`` language (``primitives/symbolic.py``) under the library's loops and
-    operators, from the paper's App. B mutation and NSGA-II (``dag``) to Miller's
-    (1 + lambda)-ES with active mutation (``dag-es``); ``methods.py`` lists them;
+  - ``dag``, ``dag-dedup``, ``dag-cgp``, ``dag-rel``, ``dag-cx``, ``dag-es``, ``dag-es-rel``:
+    LossGraphs in the ``"symbolic"`` language (``primitives/symbolic.py``) under the
+    library's loops and operators, from the paper's App. B mutation and NSGA-II (``dag``) to
+    Miller's (1 + lambda)-ES with active mutation (``dag-es``); ``methods.py`` lists them;
   - ``tree``: DEAP's tree GP with Koza's settings on the same operations (``tree_search.py``);
   - ``--constants``: the tree gets ephemeral random constants ``U[-1, 1]``, the DAG a constant
     input ``c`` drawn from ``U[-1, 1]`` per run.
@@ -69,7 +69,7 @@ class Args:
     functions: str = "all"
     """comma-separated names, or all (the reported ones; with --part settings the settings ones)"""
     methods: str = "dag,dag-dedup,tree"
-    """comma-separated: dag, dag-dedup, dag-cgp, dag-rel, dag-es, dag-es-rel, tree"""
+    """comma-separated: dag, dag-dedup, dag-cgp, dag-rel, dag-cx, dag-es, dag-es-rel, tree"""
     seed: int = 0
     """run k uses seed + k (every method)"""
     hit: float = 0.01
@@ -83,7 +83,7 @@ class Args:
     dag_size: int = 16
     """nodes per graph, inputs and output included"""
     dag_tournament: int = 2
-    """entrants per parent tournament of dag-cgp and dag-rel"""
+    """entrants per parent tournament of dag-cgp, dag-rel and dag-cx"""
     es_lambda: int = 4
     """offspring per generation of dag-es and dag-es-rel"""
     tree_population: int = 500
@@ -94,7 +94,7 @@ class Args:
     grid_populations: tuple[int, ...] = (50, 100)
     """--part settings: NSGA-II populations tried"""
     grid_tournaments: tuple[int, ...] = (2, 4)
-    """--part settings: tournament sizes tried (dag-cgp, dag-rel)"""
+    """--part settings: tournament sizes tried (dag-cgp, dag-rel, dag-cx)"""
     grid_lambdas: tuple[int, ...] = (1, 4, 8)
     """--part settings: ES lambdas tried"""
     grid_tree_populations: tuple[int, ...] = (100, 500)

@@ -10,7 +10,9 @@ Its parts are small and replaceable:
   "Warm-starting": :func:`warm_start_population`) or random graphs (:func:`random_population`);
 - ``Offspring``: parents by a binary tournament on (rank, crowding distance)
   (:func:`~metapg_gp.search.nsga.binary_tournament`), one mutant each (App. B, "Mutation";
-  :func:`graph_mutation` for :class:`~metapg_gp.genome.graph.LossGraph` individuals);
+  :func:`graph_mutation` for :class:`~metapg_gp.genome.graph.LossGraph` individuals), or, as
+  an option beyond the paper, a share ``cxpb`` of them a crossover with the next parent
+  (:func:`graph_crossover`, the cone crossover of :mod:`metapg_gp.genome.crossover`);
 - ``Eval``: a callable that sets the fitness of a batch: a plain loop, a backend's ``map``
   behind a cache, anything; a run with a budget may leave the rest of a batch unevaluated once
   it is spent (``stop`` ends the run at the next generation boundary);
@@ -31,6 +33,7 @@ from typing import Any
 
 from deap import tools
 
+from metapg_gp.genome.crossover import cone_crossover
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.genome.mutation import get_mutation
 from metapg_gp.genome.sampling import pad, random_graph
@@ -108,6 +111,24 @@ def graph_mutation(individual: type, rng: random.Random, operator: str = "paper"
     return mutant
 
 
+def graph_crossover(individual: type, rng: random.Random,
+                    mutate: Callable[[Any], Any]) -> Callable[[Any, Any], Any]:
+    """The cone crossover of two :class:`LossGraph` individuals
+    (:func:`metapg_gp.genome.crossover.cone_crossover`), always a new ``individual``; when no
+    node of the donor fits the receiver, the receiver's mutant instead (no clone offspring).
+
+    Args:
+        individual: The individual class.
+        rng: The run's random source.
+        mutate: The run's mutation (e.g. :func:`graph_mutation`).
+    """
+    def child(receiver: Any, donor: Any) -> Any:
+        out = cone_crossover(receiver, donor, rng)
+        return mutate(receiver) if out is receiver else as_individual(individual, out)
+
+    return child
+
+
 # ---------------------------------------------------------------------------- environmental pool
 def union(population: list[Ind], offspring: list[Ind]) -> list[Ind]:
     """``R = P ∪ Q`` as Algorithm 1 has it: the population, then the offspring (the order
@@ -153,7 +174,7 @@ class NSGA2Loop(GenerationalLoop[Ind]):
             given to :meth:`run` is true from then on (the run ends; a ``P_0`` left incomplete
             gets no offspring).
         mutate: One child of a parent (a new individual).
-        rng: The run's random source (parents' tournaments).
+        rng: The run's random source (parents' tournaments, the crossover draws).
         parents: ``(population, k) -> k parents`` (default: the binary tournament on rank
             and crowding distance, from ``rng``).
         select: ``(R, mu) -> P`` with ranks and crowding distances set
@@ -161,6 +182,9 @@ class NSGA2Loop(GenerationalLoop[Ind]):
         pool: ``(P, Q) -> R`` (:func:`union`).
         stats: Logbook statistics over the evaluated individuals of ``P`` and ``Q``.
         on_generation: Called with the loop after each generation is recorded.
+        crossover: ``(receiver, donor) -> child`` (a new individual; e.g.
+            :func:`graph_crossover`), or None: mutation only, the paper's (App. B).
+        cxpb: The share of offspring made by ``crossover`` instead of ``mutate``.
 
     Attributes:
         population: ``P_t``.
@@ -175,12 +199,18 @@ class NSGA2Loop(GenerationalLoop[Ind]):
                  parents: Callable[[Sequence[Ind], int], list[Ind]] | None = None,
                  select: Callable[[Sequence[Ind], int], list[Ind]] = rank_and_select,
                  pool: Pool[Ind] = union, stats: tools.Statistics | None = None,
-                 on_generation: Sequence[Callable[[NSGA2Loop[Ind]], object]] = ()) -> None:
+                 on_generation: Sequence[Callable[[NSGA2Loop[Ind]], object]] = (),
+                 crossover: Callable[[Ind, Ind], Ind] | None = None, cxpb: float = 0.0) -> None:
         if mu < 1:
             raise ValueError(f"the population size must be at least 1, got {mu}")
+        if not 0.0 <= cxpb <= 1.0:
+            raise ValueError(f"the crossover share must be in [0, 1], got {cxpb}")
         super().__init__(evaluate=evaluate, mutate=mutate, stats=stats,
                          on_generation=on_generation)
         self.mu = mu
+        self.rng = rng
+        self.crossover = crossover
+        self.cxpb = cxpb if crossover is not None else 0.0
         self.parents = parents or functools.partial(binary_tournament, rng=rng)
         self.select = select
         self.pool = pool
@@ -188,8 +218,14 @@ class NSGA2Loop(GenerationalLoop[Ind]):
         self.offspring: list[Ind] = []
 
     def vary(self, parents: Sequence[Ind]) -> list[Ind]:
-        """The offspring of ``parents``: one mutant each, in order (mutation only, App. B)."""
-        return [self.mutate(p) for p in parents]
+        """The offspring of ``parents``, one each, in order: a mutant (App. B), or with
+        probability ``cxpb`` the crossover of the parent with the next one (cyclic) as donor.
+        With no crossover nothing is drawn here, so mutation-only runs are unchanged."""
+        if not self.cxpb:
+            return [self.mutate(p) for p in parents]
+        return [self.crossover(p, parents[(k + 1) % len(parents)])  # type: ignore[misc]
+                if self.rng.random() < self.cxpb else self.mutate(p)
+                for k, p in enumerate(parents)]
 
     def initialize(self, population: Sequence[Ind]) -> None:
         """Generation 0 (Alg. 1 lines 1-4): Eval(P_0), Q_0 = Offspring(P_0), Eval(Q_0).
@@ -226,4 +262,5 @@ class NSGA2Loop(GenerationalLoop[Ind]):
         self._record(sum(1 for ind in evaluated if ind.fitness.valid), alive)
 
 __all__ = ["HasFitness", "LoopResult", "NSGA2Loop", "Pool", "as_individual", "distinct_pool",
-           "graph_mutation", "random_population", "union", "warm_start_population"]
+           "graph_crossover", "graph_mutation", "random_population", "union",
+           "warm_start_population"]
