@@ -26,7 +26,8 @@ candidates per logbook row, i.e. per generation for the generational schedule.
 - ``methods``: on the quick Pendulum preset, NSGA-II (generational, the paper's), NSGA-II
   with ``--remutate`` (an offspring whose fingerprint is already in the population is mutated
   again, up to ``remutate`` times), NSGA-II with the operators of Cartesian GP practice
-  (``nsga2-cgp``: ``mutation="active"``, ``selection="distinct"``), random search
+  (``nsga2-cgp``: ``mutation="active"``, ``selection="distinct"``), the same with half the
+  offspring made by cone crossover (``nsga2-cx``, ``crossover=0.5``), random search
   (independent App. B mutants of the padded SAC warm start, no selection) and regularized
   evolution (Real et al. 2019, the
   predecessor's method, Co-Reyes et al. 2021: aging population, tournament of
@@ -253,12 +254,15 @@ def _method_classes() -> dict[str, type]:
             self._end_generation()
 
     return {"nsga2": Evolution, "nsga2-remutate": Evolution, "nsga2-cgp": Evolution,
-            "random": RandomSearch,
+            "nsga2-cx": Evolution, "random": RandomSearch,
             "regularized": RegularizedEvolution}
 
 
 _CGP = {"mutation": "active", "selection": "distinct"}
 """The nsga2-cgp method's settings: the operators of Cartesian GP practice."""
+_OPERATORS: dict[str, dict[str, Any]] = {"nsga2-cgp": _CGP,
+                                         "nsga2-cx": {**_CGP, "crossover": 0.5}}
+"""Each NSGA-II variant's operator settings (nsga2-cx: half the offspring by cone crossover)."""
 
 
 def bench_methods(args: Args) -> dict[str, Any]:
@@ -274,7 +278,7 @@ def bench_methods(args: Args) -> dict[str, Any]:
                 seed=args.seed + repeat, population=args.population,
                 max_evaluations=args.evaluations, evaluator=args.evaluator or None,
                 remutate=args.remutate if name == "nsga2-remutate" else 0,
-                **(_CGP if name == "nsga2-cgp" else {}))
+                **_OPERATORS.get(name, {}))
             random.seed(repeat)
             with ProcessBackend(args.workers) as backend:
                 res = _run(cfg, backend, kind=cls)

@@ -162,3 +162,66 @@ def test_crossover_share_of_offspring() -> None:
     with pytest.raises(ValueError, match="crossover share"):
         NSGA2Loop(mu=2, evaluate=lambda b: None, mutate=lambda p: p, rng=random.Random(),
                   crossover=lambda a, b: a, cxpb=1.5)
+
+
+# ---------------------------------------------------------------------------- the loss evolution
+def _evolution_config(**kw: Any) -> Any:
+    from metapg_gp.search.config import SURROGATE_EVALUATOR, EvolutionConfig
+
+    base: dict[str, Any] = {"population": 8, "generations": 3, "seed": 5,
+                            "evaluator": SURROGATE_EVALUATOR}
+    return EvolutionConfig(**{**base, **kw})
+
+
+@pytest.mark.parametrize("schedule", ["generational", "async"])
+def test_evolution_makes_crossover_offspring_reproducibly(schedule: str) -> None:
+    from metapg_gp.search.schedule import loop_class
+
+    cfg = _evolution_config(crossover=0.5, schedule=schedule)
+    runs = []
+    for _ in range(2):
+        evo = loop_class(cfg)(cfg)
+        made = []
+        cross = evo.loop.crossover
+
+        def counted(a: Any, b: Any, cross: Any = cross, made: list[int] = made) -> Any:
+            made.append(1)
+            return cross(a, b)
+
+        evo.loop.crossover = counted
+        result = evo.run()
+        runs.append(([i.key for i in result.population], len(made)))
+    assert runs[0] == runs[1] and runs[0][1] > 3  # same seed, same run; crossover was used
+
+
+def test_crossover_resumes_as_the_uninterrupted_run(tmp_path: Any) -> None:
+    from metapg_gp.search.evolve import Callback, Evolution
+    from metapg_gp.search.schedule import resume_run
+    from metapg_gp.search.store import RunStore
+
+    class Crash(Callback):
+        def on_record(self, evo: Any, outcome: Any) -> None:
+            if evo.generation == 2 and outcome.source == "evaluated":
+                raise KeyboardInterrupt
+
+    cfg = _evolution_config(crossover=0.5, generations=4)
+    ref = Evolution(cfg).run()
+    with RunStore.create(tmp_path / "r", cfg.to_dict()) as store:
+        with pytest.raises(KeyboardInterrupt):
+            Evolution(cfg, store=store, callbacks=[Crash()]).run()
+    with RunStore.open(tmp_path / "r") as store:
+        res = resume_run(store).run()
+    assert [i.key for i in res.population] == [i.key for i in ref.population]
+
+
+def test_crossover_is_a_config_setting_with_one_line_errors() -> None:
+    from metapg_gp.errors import ConfigError
+    from metapg_gp.search.config import EvolutionConfig
+
+    cfg = EvolutionConfig.from_dict({"crossover": 0.25})
+    assert cfg.crossover == 0.25 and EvolutionConfig.from_dict(cfg.to_dict()) == cfg
+    assert EvolutionConfig().crossover == 0.0  # the paper: mutation only
+    with pytest.raises(ConfigError, match=r"crossover must be a share in \[0, 1\], got 1.5"):
+        EvolutionConfig(crossover=1.5)
+    with pytest.raises(ConfigError, match="'crossover' must be a number"):
+        EvolutionConfig.from_dict({"crossover": "half"})

@@ -75,6 +75,9 @@ def evolve_cmd(
                                        "fingerprint, offspring first)."),
     tournament: int = typer.Option(None, "--tournament",
                                    help="Entrants per parent tournament (paper: 2)."),
+    crossover: float = typer.Option(None, "--crossover",
+                                    help="Share of offspring made by cone crossover (paper: "
+                                         "0, mutation only)."),
     hurdle_env: str = typer.Option(None, "--hurdle-env", help="Env of the hurdle."),
     fidelity: str = typer.Option(None, "--fidelity",
                                  help="A fidelity ladder (successive halving: pendulum, "
@@ -112,7 +115,8 @@ def evolve_cmd(
         "objectives": _objectives(objectives), "device": device, "threads": threads,
         "schedule": schedule or ("async" if fidelity else None), "fidelity": fidelity,
         "remutate": remutate, "mutation": mutation,
-        "selection": selection, "tournament": tournament, "hurdle_env": hurdle_env,
+        "selection": selection, "tournament": tournament, "crossover": crossover,
+        "hurdle_env": hurdle_env,
         "generations": generations, "population": population,
         "max_evaluations": max_evaluations, "evaluator": evaluator,
         "cache_from": tuple(cache_from) if cache_from else None})

@@ -61,6 +61,9 @@ class EvolutionConfig:
             individual per fingerprint, offspring first, so a neutral offspring takes its
             parent's place: Miller's neutral drift; :func:`~metapg_gp.search.loop.distinct_pool`).
         tournament: Entrants of each parent tournament (2: the paper's binary tournament).
+        crossover: Share of offspring made by the cone crossover of two tournament parents
+            instead of mutation (0: the paper's mutation only, App. B;
+            :mod:`metapg_gp.genome.crossover`).
         fidelity: Name of a fidelity ladder (successive halving inside the ``async``
             schedule, :mod:`metapg_gp.search.ladder`); None: the paper's single hurdle.
     """
@@ -91,6 +94,7 @@ class EvolutionConfig:
     mutation: str = "paper"
     selection: str = "paper"
     tournament: int = 2
+    crossover: float = 0.0
     fidelity: str | None = None
 
     def __post_init__(self) -> None:
@@ -132,6 +136,8 @@ class EvolutionConfig:
                       f"set schedule 'async' (got {self.schedule!r})")
         if self.tournament < 1:
             raise bad(f"tournament must be at least 1, got {self.tournament}")
+        if not 0.0 <= self.crossover <= 1.0:
+            raise bad(f"crossover must be a share in [0, 1], got {self.crossover}")
         sets = [set(self.train_seeds), set(self.validation_seeds), set(self.test_seeds)]
         if not self.train_seeds or any(a & b for i, a in enumerate(sets) for b in sets[i + 1:]):
             raise bad("train, validation and test seed sets must be non-empty and disjoint "
@@ -278,7 +284,7 @@ def _coerce(name: str, value: Any, where: str) -> Any:
         if not isinstance(value, str):
             raise bad("a string")
         return value
-    if name == "kappa":
+    if name in ("kappa", "crossover"):
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise bad("a number")
         return float(value)

@@ -32,6 +32,7 @@ from metapg_gp.search.loop import (
     NSGA2Loop,
     as_individual,
     distinct_pool,
+    graph_crossover,
     graph_mutation,
     union,
     warm_start_population,
@@ -139,7 +140,9 @@ class Evolution:
             parents=functools.partial(tournament, rng=self.rng, size=config.tournament),
             pool=(distinct_pool(_identity, config.population) if config.selection == "distinct"
                   else union),
-            on_generation=[lambda _: self._end_generation()])
+            on_generation=[lambda _: self._end_generation()],
+            crossover=(graph_crossover(self.Individual, self.rng, self._mutant)
+                       if config.crossover else None), cxpb=config.crossover)
         self.evaluation = CachedEvaluation(config.eval_spec(), store=self.store,
                                            map=self.backend.map, cache_from=config.cache_from)
         self.stats = make_statistics(config.objectives)

@@ -103,11 +103,16 @@ class AsyncEvolution(Evolution):
         return chosen
 
     def _next_job(self) -> tuple[Any, EvalSpec | None]:
-        """What a free worker evaluates: a new offspring (binary tournament and mutation),
-        with the run's own spec (None)."""
+        """What a free worker evaluates: a new offspring (binary tournament and mutation, or
+        with the config's ``crossover`` share the crossover of two tournament parents), with
+        the run's own spec (None)."""
         self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
             key_fingerprint(p.key) for _, p in self._inflight.values()}
-        parent = self.loop.parents(self.population, 1)[0]
+        loop = self.loop
+        if loop.crossover is not None and loop.rng.random() < loop.cxpb:
+            receiver, donor = loop.parents(self.population, 2)
+            return loop.crossover(receiver, donor), None
+        parent = loop.parents(self.population, 1)[0]
         return self._mutate(parent), None
 
     def _spec_of(self, key: str) -> EvalSpec | None:
