@@ -215,6 +215,8 @@ def test_bench_gp_runs_end_to_end_and_prints_every_figure(tmp_path: Path) -> Non
     assert merged.exit_code == 0, merged.output
     line = re.search(r"successes over all functions: .*", text)
     assert line and line.group(0) in merged.output  # the same runs, the same report
+    assert f"re-run: python benchmarks/bench_gp.py --merge {tmp_path / 'runs.csv'}\n" in \
+        merged.output  # a merge's command is the merge alone
     assert (tmp_path / "success_and_error.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -36,6 +36,7 @@ functions that are never reported (``settings_search.py``), ``--settings FILE`` 
 
 from __future__ import annotations
 
+import shlex
 import sys
 import time
 from collections.abc import Sequence
@@ -210,6 +211,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _rerun(args: Args) -> str:
+    """The command that writes this report again: with ``--merge`` only the files merged
+    and the output folder (no other setting applies to a merge)."""
+    if args.merge:
+        merged = ["--merge", args.merge, *(["--out", args.out] if args.out else [])]
+        return f"python benchmarks/bench_gp.py {shlex.join(merged)}"
+    return command("bench_gp", args)
+
+
 def _report(results: list[RunResult], summaries: list[report.Summary], args: Args,
             spent: tuple[float, float] | None) -> None:
     """Print the tables and the targets; write the outputs under ``args.out``."""
@@ -232,9 +242,9 @@ def _report(results: list[RunResult], summaries: list[report.Summary], args: Arg
         (out / "table.md").write_text(
             report.markdown_table(report.COLUMNS, report.table_rows(summaries)) + "\n\n"
             + report.markdown_table(report.METHOD_COLUMNS, report.method_rows(per_method))
-            + f"\n\nRe-run: `{command('bench_gp', args)}`\n")
+            + f"\n\nRe-run: `{_rerun(args)}`\n")
         report.plot(summaries, out / "success_and_error.png")
         print(f"wrote {out}/runs.csv, summary.csv, table.md, success_and_error.png")
-    print(f"\nre-run: {command('bench_gp', args)}")
+    print(f"\nre-run: {_rerun(args)}")
     sys.stdout.flush()
     return 0
