@@ -6,6 +6,7 @@ command line."""
 from __future__ import annotations
 
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -349,6 +350,7 @@ def test_cli_fidelity(tmp_path: Path) -> None:
     shown = runner.invoke(app, ["show", str(d)])
     assert shown.exit_code == 0, shown.output
     assert "rung 0 (hurdle):" in shown.output and "rung 3:" in shown.output
+    assert re.search(r"top rung 3: [\d.]+ evaluations per CPU-hour of the ladder", shown.output)
     again = runner.invoke(app, ["resume", str(d), "--generations", "4", "--backend", "serial",
                                 "--quiet"])
     assert again.exit_code == 0, again.output
@@ -356,3 +358,15 @@ def test_cli_fidelity(tmp_path: Path) -> None:
         assert len(store.logbook()) == 5
     listed = runner.invoke(app, ["presets"])
     assert listed.exit_code == 0 and "pendulum (eta 3, env pendulum" in listed.output
+
+
+def test_rung_summary_counts_the_top_rung_per_cpu_hour() -> None:
+    from metapg_gp.reports.tables import rung_summary
+
+    log = [{"rung_evals": [2, 3], "rung_cpu_s": [60.0, 900.0]},
+           {"rung_evals": [1, 2, 1], "rung_cpu_s": [30.0, 600.0, 1_410.0]}]
+    line = rung_summary(log)
+    assert "rung 0 (hurdle): 3 evaluations, 90.0 CPU-s" in line
+    assert "rung 2: 1 evaluations, 1410.0 CPU-s" in line
+    assert line.endswith("top rung 2: 1.2 evaluations per CPU-hour of the ladder")  # 1 in 3,000 CPU-s
+    assert rung_summary([{"evals": 3}]) == ""

@@ -51,7 +51,10 @@ def summary(view: RunView) -> str:
 
 def rung_summary(log: Sequence[Mapping[str, Any]]) -> str:
     """The per-rung line of a run with a fidelity ladder: evaluations and CPU-seconds at each
-    rung over the logbook (rung 0: stopped by the hurdle); empty without a ladder."""
+    rung over the logbook (rung 0: stopped by the hurdle), then the top rung's evaluations per
+    CPU-hour of the whole ladder (what a top-rung score costs, every lower rung's work
+    included: the figure to set against a single-fidelity run plus its validation); empty
+    without a ladder."""
     evals: list[float] = []
     cpu: list[float] = []
     for row in log:
@@ -67,6 +70,10 @@ def rung_summary(log: Sequence[Mapping[str, Any]]) -> str:
     cpu += [0.0] * (len(evals) - len(cpu))
     parts = [f"rung {k}{' (hurdle)' if k == 0 else ''}: {n:.0f} evaluations, {c:.1f} CPU-s"
              for k, (n, c) in enumerate(zip(evals, cpu))]
+    hours = sum(cpu) / 3600
+    if hours > 0:
+        parts.append(f"top rung {len(evals) - 1}: {evals[-1] / hours:.1f} evaluations per "
+                     f"CPU-hour of the ladder")
     return "fidelity ladder  " + "; ".join(parts)
 
 
