@@ -118,6 +118,25 @@ def test_crossover_gives_back_the_receiver_when_nothing_fits() -> None:
 
 
 # ---------------------------------------------------------------------------- the loop option
+def test_graph_crossover_falls_back_to_a_mutant() -> None:
+    """When no node fits, the loop's crossover gives the receiver's mutant, never a clone."""
+    rng = random.Random(2)
+    individual = deap_classes([-1.0, -1.0])
+    receiver = random_graph(rng, size=16, language="symbolic")
+    while [k for k in receiver.active() if k >= receiver.n_inputs]:
+        receiver = random_graph(rng, size=16, language="symbolic")
+    mutants: list[Any] = []
+    mutate = graph_mutation(individual, rng, "active")
+
+    def counted(p: Any) -> Any:
+        mutants.append(mutate(p))
+        return mutants[-1]
+
+    child = graph_crossover(individual, rng, counted)(
+        receiver, random_graph(rng, size=16, language="symbolic"))
+    assert mutants == [child] and isinstance(child, individual) and not child.fitness.valid
+
+
 def _loop(seed: int, cxpb: float | None) -> tuple[NSGA2Loop[Any], list[str]]:
     rng = random.Random(seed)
     individual = deap_classes([-1.0, -1.0])

@@ -368,5 +368,6 @@ def test_rung_summary_counts_the_top_rung_per_cpu_hour() -> None:
     line = rung_summary(log)
     assert "rung 0 (hurdle): 3 evaluations, 90.0 CPU-s" in line
     assert "rung 2: 1 evaluations, 1410.0 CPU-s" in line
-    assert line.endswith("top rung 2: 1.2 evaluations per CPU-hour of the ladder")  # 1 in 3,000 CPU-s
+    # one top-rung evaluation in 3,000 CPU-s
+    assert line.endswith("top rung 2: 1.2 evaluations per CPU-hour of the ladder")
     assert rung_summary([{"evals": 3}]) == ""
