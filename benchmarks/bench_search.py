@@ -33,7 +33,11 @@ candidates per logbook row, i.e. per generation for the generational schedule.
   predecessor's method, Co-Reyes et al. 2021: aging population, tournament of
   ``tournament`` on the sum of the two objectives, oldest removed; batched by
   ``population`` children), ``repeats`` runs each of ``evaluations`` trained evaluations:
-  the front's hypervolume against trained evaluations, mean and range over repeats.
+  the front's hypervolume against trained evaluations, mean and range over repeats; each
+  method's training CPU-hours per run, new graphs per generation and share of clone offspring;
+  the plot against trained evaluations and against CPU-hours. ``--methods`` picks some;
+  ``--run-dir`` keeps every run's store, so a killed benchmark resumes (a finished run is read
+  back, a killed one continues after its last finished generation).
 """
 
 from __future__ import annotations
@@ -80,6 +84,11 @@ class Args:
     """regularized evolution's tournament size (methods part)"""
     remutate: int = 3
     """re-mutation tries of the nsga2-remutate method (methods part)"""
+    methods: str = ""
+    """comma-separated methods of the methods part (empty: all)"""
+    run_dir: str = ""
+    """methods part: keep each run's store in RUN_DIR/METHOD-rK; a finished run is read back,
+    a killed one continues after its last finished generation (empty: temporary stores)"""
     evaluator: str = ""
     """evaluator import path, schedules and methods parts (empty: the real evaluate)"""
     out: str = ""
@@ -270,20 +279,58 @@ def bench_methods(args: Args) -> dict[str, Any]:
     from metapg_gp.search.presets import get_preset
 
     classes = _method_classes()
+    chosen = [m.strip() for m in args.methods.split(",") if m.strip()] or list(classes)
+    unknown = [m for m in chosen if m not in classes]
+    if unknown:
+        raise SystemExit(f"unknown method {unknown[0]!r}; expected one of: {', '.join(classes)}")
     classes["regularized"].tournament = args.tournament
-    out: dict[str, list[dict[str, Any]]] = {m: [] for m in classes}
+    out: dict[str, list[dict[str, Any]]] = {m: [] for m in chosen}
     for repeat in range(args.repeats):
-        for name, cls in classes.items():
+        for name in chosen:
             cfg = _open_ended(get_preset("pendulum-quick"),
                 seed=args.seed + repeat, population=args.population,
                 max_evaluations=args.evaluations, evaluator=args.evaluator or None,
                 remutate=args.remutate if name == "nsga2-remutate" else 0,
                 **_OPERATORS.get(name, {}))
             random.seed(repeat)
+            store_dir = Path(args.run_dir) / f"{name}-r{repeat}" if args.run_dir else None
             with ProcessBackend(args.workers) as backend:
-                res = _run(cfg, backend, kind=cls)
-            out[name].append({"log": res["log"], "wall_s": res["wall_s"]})
+                res = _method_run(cfg, classes[name], backend, store_dir)
+            out[name].append(res)
     return out
+
+
+def _method_run(config: Any, kind: type, backend: Any, store_dir: Path | None
+                ) -> dict[str, Any]:
+    """One run of a method: its logbook and wall time. With ``store_dir`` the run's store
+    stays there and its result in ``result.json``: a finished run is read back, a killed one
+    continues after its last finished generation (one killed inside generation 0 starts over,
+    so that no evaluation is counted as a cache hit of its own earlier try)."""
+    import shutil
+
+    from metapg_gp.search.store import RunStore
+
+    if store_dir is None:
+        res = _run(config, backend, kind=kind)
+        return {"log": res["log"], "wall_s": res["wall_s"]}
+    done = store_dir / "result.json"
+    if done.exists():
+        return dict(json.loads(done.read_text()))
+    if (store_dir / "run.sqlite").exists():
+        with RunStore.open(store_dir) as old:
+            started = old.last_generation() is not None
+        if not started:
+            shutil.rmtree(store_dir)
+    fresh = not (store_dir / "run.sqlite").exists()
+    store = RunStore.create(store_dir, config.to_dict()) if fresh else RunStore.open(store_dir)
+    with store:
+        loop = kind(config, store=store, backend=backend)
+        loop.restore()
+        loop.run()
+        log = store.logbook()
+    res = {"log": log, "wall_s": sum(float(r.get("wall_s") or 0.0) for r in log)}
+    done.write_text(json.dumps(res) + "\n")
+    return res
 
 
 def _hv_at(log: list[dict[str, Any]], evals: float) -> float:
@@ -341,6 +388,20 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
             hv = [_hv_at(r["log"], m) for r in runs]
             cells.append(f"{sum(hv) / len(hv):.4f} [{min(hv):.4f}, {max(hv):.4f}]")
         lines.append(f"{method:<14}" + "".join(f"{c:>24}" for c in cells))
+    lines.append(f"{'method':<14}{'CPU-h':>22}{'new graphs/gen':>16}{'clone share':>13}")
+    for method, runs in res.items():
+        cpu = [sum(float(r.get("cpu_s") or 0.0) for r in run["log"]) / 3600 for run in runs]
+        later = [r for run in runs for r in run["log"] if r["gen"] >= 1]
+        new = [r["evals"] + r.get("invalid", 0) for r in later]
+        made = sum(r["evals"] + r.get("invalid", 0) + r.get("cache_hits", 0) for r in later)
+        clones = sum(r.get("cache_hits", 0) for r in later) / made if made else float("nan")
+        spread = f"{sum(cpu) / len(cpu):.2f} [{min(cpu):.2f}, {max(cpu):.2f}]"
+        lines.append(f"{method:<14}{spread:>22}"
+                     f"{(sum(new) / len(new) if new else float('nan')):>16.1f}"
+                     f"{100 * clones:>12.0f}%")
+    lines.append("CPU-h: training CPU per run, mean [min, max]; new graphs/gen: offspring not "
+                 "seen before (trained or invalid) per generation after the first; clone "
+                 "share: offspring answered by the cache")
     return "\n".join(lines)
 
 
@@ -349,8 +410,8 @@ def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:
 
     from metapg_gp.reports.plots import new_figure, save_figure
 
-    fig = new_figure(1, width=6.0)
-    ax = fig.add_subplot(1, 1, 1)
+    fig = new_figure(1, width=11.0)
+    ax = fig.add_subplot(1, 2, 1)
     grid = np.arange(0, args.evaluations + 1)
     for i, (method, runs) in enumerate(res.items()):
         curves = np.array([[_hv_at(r["log"], x) for x in grid] for r in runs])
@@ -362,6 +423,17 @@ def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:
     ax.set_title("quick Pendulum preset: band = min..max over repeats", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    by_cpu = fig.add_subplot(1, 2, 2)
+    for i, (method, runs) in enumerate(res.items()):
+        for k, run in enumerate(runs):
+            hours = np.cumsum([float(r.get("cpu_s") or 0.0) for r in run["log"]]) / 3600
+            by_cpu.step(hours, [r["hypervolume"] for r in run["log"]], where="post",
+                        color=f"C{i}", lw=1.0, alpha=0.8, label=method if k == 0 else None)
+    by_cpu.set_xlabel("training CPU-hours")
+    by_cpu.set_ylabel("front hypervolume")
+    by_cpu.set_title("each repeat one line", fontsize=9)
+    by_cpu.grid(alpha=0.3)
+    by_cpu.legend(fontsize=8)
     return save_figure(fig, path)
 
 
