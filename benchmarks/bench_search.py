@@ -224,7 +224,7 @@ def bench_ray(args: Args) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- methods
-def _method_classes() -> dict[str, type]:
+def method_classes() -> dict[str, type]:
     from metapg_gp.genome.sampling import pad
     from metapg_gp.search.evolve import Evolution
     from metapg_gp.search.loop import as_individual
@@ -269,7 +269,7 @@ def _method_classes() -> dict[str, type]:
 
 _CGP = {"mutation": "active", "selection": "distinct"}
 """The nsga2-cgp method's settings: the operators of Cartesian GP practice."""
-_OPERATORS: dict[str, dict[str, Any]] = {"nsga2-cgp": _CGP,
+OPERATORS: dict[str, dict[str, Any]] = {"nsga2-cgp": _CGP,
                                          "nsga2-cx": {**_CGP, "crossover": 0.5}}
 """Each NSGA-II variant's operator settings (nsga2-cx: half the offspring by cone crossover)."""
 
@@ -278,7 +278,7 @@ def bench_methods(args: Args) -> dict[str, Any]:
     from metapg_gp.search.backends import ProcessBackend
     from metapg_gp.search.presets import get_preset
 
-    classes = _method_classes()
+    classes = method_classes()
     chosen = [m.strip() for m in args.methods.split(",") if m.strip()] or list(classes)
     unknown = [m for m in chosen if m not in classes]
     if unknown:
@@ -291,16 +291,16 @@ def bench_methods(args: Args) -> dict[str, Any]:
                 seed=args.seed + repeat, population=args.population,
                 max_evaluations=args.evaluations, evaluator=args.evaluator or None,
                 remutate=args.remutate if name == "nsga2-remutate" else 0,
-                **_OPERATORS.get(name, {}))
+                **OPERATORS.get(name, {}))
             random.seed(repeat)
             store_dir = Path(args.run_dir) / f"{name}-r{repeat}" if args.run_dir else None
             with ProcessBackend(args.workers) as backend:
-                res = _method_run(cfg, classes[name], backend, store_dir)
+                res = method_run(cfg, classes[name], backend, store_dir)
             out[name].append(res)
     return out
 
 
-def _method_run(config: Any, kind: type, backend: Any, store_dir: Path | None
+def method_run(config: Any, kind: type, backend: Any, store_dir: Path | None
                 ) -> dict[str, Any]:
     """One run of a method: its logbook and wall time. With ``store_dir`` the run's store
     stays there and its result in ``result.json``: a finished run is read back, a killed one

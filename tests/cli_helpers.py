@@ -50,24 +50,27 @@ def finished(db: Path) -> dict[str, str]:
 
 
 def kill_when(cmd: Sequence[str], ready: Callable[[], bool], what: str,
-              timeout: float = 120, settle: float = 0.0, **popen: object) -> None:
+              timeout: float = 600, settle: float = 0.0, **popen: object) -> None:
     """Run ``cmd`` and SIGKILL it as soon as ``ready()`` holds (polled), ``settle`` seconds
     later; fail with its stderr if it ends or ``timeout`` passes first (``what`` names the
-    awaited state)."""
+    awaited state; the timeout only guards against a hang, so it is generous: a loaded
+    machine makes these runs several times slower)."""
     proc = subprocess.Popen(list(cmd), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             **popen)  # type: ignore[call-overload]
     deadline = time.monotonic() + timeout
+    seen = False
     try:
         while time.monotonic() < deadline and proc.poll() is None:
             if ready():
                 time.sleep(settle)
+                seen = True
                 break
             time.sleep(0.01)
-        else:
-            pytest.fail(f"never saw {what}: {proc.stderr.read() if proc.stderr else ''}")
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
+    if not seen:  # read stderr only after the kill: reading first would wait for the end
+        pytest.fail(f"never saw {what}: {proc.stderr.read() if proc.stderr else ''}")
 
 
 def resume(run: Path) -> None:

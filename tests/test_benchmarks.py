@@ -120,11 +120,11 @@ def test_learning_margin_prints_each_trainers_returns_and_command(capsys) -> Non
 def test_bench_search_methods_resume_a_killed_run(tmp_path, method: str) -> None:
     """With --run-dir a method's run killed after a checkpoint continues from it and ends
     with the logbook of an uninterrupted run; a finished run is read back, not run again."""
-    from benchmarks.bench_search import _OPERATORS, _method_classes, _method_run
+    from benchmarks.bench_search import OPERATORS, method_classes, method_run
     from metapg_gp.search.backends import SerialBackend
     from metapg_gp.search.config import SURROGATE_EVALUATOR, EvolutionConfig
 
-    cls = _method_classes()[method]
+    cls = method_classes()[method]
 
     class Killed(cls):  # type: ignore[misc, valid-type]
         def _end_generation(self) -> None:
@@ -133,20 +133,20 @@ def test_bench_search_methods_resume_a_killed_run(tmp_path, method: str) -> None
                 raise KeyboardInterrupt
 
     cfg = EvolutionConfig(population=4, generations=None, max_evaluations=14, seed=1,
-                          evaluator=SURROGATE_EVALUATOR, **_OPERATORS.get(method, {}))
+                          evaluator=SURROGATE_EVALUATOR, **OPERATORS.get(method, {}))
     timing = {"cpu_s", "wall_s", "utilization"}
 
     def rows(res: dict) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in timing} for r in res["log"]]
 
-    ref = _method_run(cfg, cls, SerialBackend(), tmp_path / "ref")
+    ref = method_run(cfg, cls, SerialBackend(), tmp_path / "ref")
     with pytest.raises(KeyboardInterrupt):
-        _method_run(cfg, Killed, SerialBackend(), tmp_path / "killed")
+        method_run(cfg, Killed, SerialBackend(), tmp_path / "killed")
     assert not (tmp_path / "killed" / "result.json").exists()
     before = finished(tmp_path / "killed" / "run.sqlite")
-    resumed = _method_run(cfg, cls, SerialBackend(), tmp_path / "killed")
+    resumed = method_run(cfg, cls, SerialBackend(), tmp_path / "killed")
     assert rows(resumed) == rows(ref) and len(ref["log"]) > 3
     nothing_redone(before, finished(tmp_path / "killed" / "run.sqlite"))
     stamp = (tmp_path / "killed" / "result.json").stat().st_mtime_ns
-    assert rows(_method_run(cfg, cls, SerialBackend(), tmp_path / "killed")) == rows(ref)
+    assert rows(method_run(cfg, cls, SerialBackend(), tmp_path / "killed")) == rows(ref)
     assert (tmp_path / "killed" / "result.json").stat().st_mtime_ns == stamp

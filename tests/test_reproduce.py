@@ -290,8 +290,7 @@ def test_killed_reproduction_resumes_without_rerunning_cells(
            "--seeds", "2", "--budget", "tiny-repro", "--backend", "serial", "--run-dir",
            str(run), "--out", str(tmp_path / "out")]
     db = run / "run.sqlite"
-    kill_when(cmd, lambda: len(finished(db)) >= 1, "a finished cell", timeout=180,
-              env=plugin_env)
+    kill_when(cmd, lambda: len(finished(db)) >= 1, "a finished cell", env=plugin_env)
     before = finished(db)
     assert 1 <= len(before) < 3, "killed before the last cell"
     res = subprocess.run(cmd, capture_output=True, text=True, env=plugin_env, timeout=300)
