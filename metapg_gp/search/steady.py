@@ -109,7 +109,7 @@ class AsyncEvolution(Evolution):
         self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
             key_fingerprint(p.key) for _, p in self._inflight.values()}
         loop = self.loop
-        if loop.crossover is not None and loop.rng.random() < loop.cxpb:
+        if loop.cxpb and loop.rng.random() < loop.cxpb:  # same rule as NSGA2Loop.vary
             receiver, donor = loop.parents(self.population, 2)
             return loop.crossover(receiver, donor), None
         parent = loop.parents(self.population, 1)[0]
