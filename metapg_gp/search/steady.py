@@ -111,7 +111,7 @@ class AsyncEvolution(Evolution):
         loop = self.loop
         if loop.cxpb and loop.rng.random() < loop.cxpb:  # same rule as NSGA2Loop.vary
             receiver, donor = loop.parents(self.population, 2)
-            return loop.crossover(receiver, donor), None
+            return loop.crossover(receiver, donor), None  # type: ignore[misc]
         parent = loop.parents(self.population, 1)[0]
         return self._mutate(parent), None
 
