@@ -8,9 +8,19 @@ The nine zoo losses and ``mutants`` random App. B mutants of the padded SAC warm
 (distinct valid fingerprints, neutral mutants skipped; seeded) on Pendulum, each evaluated on
 the same ``seeds`` seeds under the ``quick`` budget and under the ``paper`` budget (the env's
 paper protocol unless ``--protocol`` names another, e.g. a cheaper one), no hurdle. Printed:
-Spearman's rank correlation (and its p-value) between the two budgets' f_perf_adj and
-f_gen_adj over all losses, and each loss's four scores. Failed evaluations take the failure
-score (below every working one) in both rankings.
+Spearman's rank correlation (its p-value and a bootstrap interval over the losses) between
+the two budgets' f_perf_adj and f_gen_adj over all losses, and each loss's four scores. Failed
+evaluations take the failure score (below every working one) in both rankings.
+
+A proxy can fail in two ways, told apart here: it can mistake a loss that does not learn for
+one that does (the *separation*: the probability that a loss that learns at the paper budget,
+f_perf_adj >= ``learned``, outranks one that does not, at the cheap budget: the AUC), or it can
+order the losses that learn wrongly (Spearman's rho among those alone). The second is bounded
+by the paper budget's own noise: the *retest* rho is the mean, over pairs of seeds, of the
+rank correlation between two single-seed paper scores (the per-seed f_perf / f_gen), among
+the losses that learn; by Spearman-Brown the paper ranking over all ``seeds`` seeds has
+reliability ``k r / (1 + (k - 1) r)``, and no proxy's rho against it is expected above that
+reliability's square root. The mutants' formulas are written with the table.
 """
 
 from __future__ import annotations
@@ -54,6 +64,10 @@ class Args:
     """the budget it stands in for"""
     evaluator: str = ""
     """evaluator import path (default: the real evaluate; tests pass the surrogate)"""
+    learned: float = 0.5
+    """paper-budget f_perf_adj at or above which a loss counts as one that learns"""
+    resamples: int = 2000
+    """bootstrap resamples of the losses for rho's interval"""
 
 
 def losses(args: Args) -> list[tuple[str, Any]]:
@@ -115,10 +129,18 @@ def run(args: Args) -> dict[str, Any]:
                       **{f"quick_{m}": q.objective(m) for m in ("f_perf_adj", "f_gen_adj")},
                       **{f"paper_{m}": p.objective(m) for m in ("f_perf_adj", "f_gen_adj")},
                       "quick_cpu_s": q.extra.get("cpu_s", 0.0),
-                      "paper_cpu_s": p.extra.get("cpu_s", 0.0)})
-    return {"table": table, "spearman": spearman(table), "seeds": list(seeds),
-            "paper_protocol": outcomes[n].record.protocol,
-            "quick_protocol": outcomes[0].record.protocol}
+                      "paper_cpu_s": p.extra.get("cpu_s", 0.0),
+                      "paper_per_seed": {m: list(p.per_seed.get(m, ()))
+                                         for m in ("f_perf", "f_gen")}})
+    from metapg_gp.formulas import readable_many
+
+    formulas = dict(zip([name for name, _ in graphs],
+                        readable_many([g for _, g in graphs]), strict=True))
+    return {"table": table, "spearman": spearman(table),
+            "agreement": agreement(table, learned=args.learned, resamples=args.resamples,
+                                   seed=args.seed),
+            "seeds": list(seeds), "paper_protocol": outcomes[n].record.protocol,
+            "quick_protocol": outcomes[0].record.protocol, "formulas": formulas}
 
 
 def spearman(table: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
@@ -132,14 +154,77 @@ def spearman(table: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
     return out
 
 
+def _mean_pair_rho(rows: list[list[float]]) -> float | None:
+    """Mean Spearman rho between the columns (seeds) of ``rows`` (losses x seeds), taken
+    pair by pair; None with fewer than 3 rows or 2 columns."""
+    from itertools import combinations
+
+    from scipy.stats import spearmanr
+
+    if len(rows) < 3 or min(len(r) for r in rows) < 2:
+        return None
+    k = min(len(r) for r in rows)
+    rhos = [spearmanr([r[a] for r in rows], [r[b] for r in rows]).statistic
+            for a, b in combinations(range(k), 2)]
+    rhos = [float(r) for r in rhos if r == r]
+    return sum(rhos) / len(rhos) if rhos else None
+
+
+def agreement(table: list[dict[str, Any]], *, learned: float = 0.5, resamples: int = 2000,
+              seed: int = 0) -> dict[str, dict[str, Any]]:
+    """Per adjusted score: rho's bootstrap interval, the separation (AUC) of the losses that
+    learn at the paper budget from the rest, rho among those that learn, and the paper
+    budget's own retest rho among them (see the module docstring)."""
+    import numpy as np
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(seed)
+    good = np.array([r["paper_f_perf_adj"] >= learned for r in table], dtype=bool)
+    out: dict[str, dict[str, Any]] = {}
+    for m, per_seed in (("f_perf_adj", "f_perf"), ("f_gen_adj", "f_gen")):
+        q = np.array([r[f"quick_{m}"] for r in table], dtype=float)
+        p = np.array([r[f"paper_{m}"] for r in table], dtype=float)
+        boot = [spearmanr(q[i], p[i]).statistic
+                for i in (rng.integers(0, len(q), len(q)) for _ in range(resamples))]
+        boot = [b for b in boot if b == b]
+        pos, neg = q[good], q[~good]
+        auc = (float(((pos[:, None] > neg[None, :]) + 0.5 * (pos[:, None] == neg[None, :]))
+                     .mean()) if len(pos) and len(neg) else None)
+        inside = (float(spearmanr(q[good], p[good]).statistic) if good.sum() >= 4 else None)
+        retest = _mean_pair_rho([r["paper_per_seed"][per_seed] for r, g in zip(table, good)
+                                 if g and r["paper_per_seed"].get(per_seed)])
+        k = min((len(r["paper_per_seed"].get(per_seed, ())) for r in table), default=0)
+        reliability = (k * retest / (1 + (k - 1) * retest)
+                       if retest is not None and retest > 0 and k else None)
+        out[m] = {"rho_interval": ([float(np.percentile(boot, 2.5)),
+                                    float(np.percentile(boot, 97.5))] if boot else None),
+                  "learned": int(good.sum()), "auc": auc, "rho_learned": inside,
+                  "retest_rho_learned": retest, "reliability_learned": reliability}
+    return out
+
+
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
 def format_result(res: dict[str, Any], args: Args) -> str:
     t = res["table"]
-    lines = [f"{len(t)} losses on {args.env}, seeds {res['seeds']}: quick budget "
-             f"(protocol {res['quick_protocol']}) vs paper budget (protocol "
-             f"{res['paper_protocol']})",
+    lines = [f"{len(t)} losses on {args.env}, seeds {res['seeds']}: {args.quick_budget} "
+             f"budget (protocol {res['quick_protocol']}, the 'quick' columns) vs "
+             f"{args.paper_budget} budget (protocol {res['paper_protocol']})",
              *[f"Spearman rho of {m}: {rho:.3f} (p = {p:.2g})"
-               for m, (rho, p) in res["spearman"].items()],
-             "",
+               for m, (rho, p) in res["spearman"].items()], ""]
+    for m, a in res["agreement"].items():
+        lo_hi = a["rho_interval"]
+        lines.append(
+            f"{m}: rho 95% bootstrap interval "
+            f"[{_fmt(lo_hi and lo_hi[0])}, {_fmt(lo_hi and lo_hi[1])}]; "
+            f"{a['learned']} losses learn at the paper budget (f_perf_adj >= {args.learned}): "
+            f"separation AUC {_fmt(a['auc'])}, rho among them {_fmt(a['rho_learned'])}, "
+            f"the paper budget's retest rho among them {_fmt(a['retest_rho_learned'])} "
+            f"(reliability of its {len(res['seeds'])}-seed ranking "
+            f"{_fmt(a['reliability_learned'])})")
+    lines += ["",
              f"{'loss':<15}{'quick perf':>11}{'paper perf':>11}{'quick gen':>11}"
              f"{'paper gen':>11}  status"]
     for r in t:
@@ -152,6 +237,10 @@ def format_result(res: dict[str, Any], args: Args) -> str:
     cpu_p = sum(r["paper_cpu_s"] for r in t)
     lines.append(f"CPU: quick {cpu_q:.0f} s, paper {cpu_p:.0f} s "
                  f"({cpu_p / max(cpu_q, 1e-9):.1f}x)")
+    lines += ["", "formulas of the mutants:"]
+    for name, f in res.get("formulas", {}).items():
+        if name.startswith("mutant"):
+            lines += [f"{name}:", *[f"  {v}" for v in f.values()]]
     return "\n".join(lines)
 
 

@@ -3,6 +3,7 @@ that they measure and print every figure, not how fast anything is)."""
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -83,7 +84,32 @@ def test_bench_proxy_prints_the_rank_correlations(tmp_path) -> None:
     assert out.exit_code == 0, out.output
     assert re.search(r"Spearman rho of f_perf_adj: -?\d\.\d{3}", out.output)
     assert re.search(r"Spearman rho of f_gen_adj: -?\d\.\d{3}", out.output)
+    assert re.search(r"f_perf_adj: rho 95% bootstrap interval \[(-?\d\.\d\d|n/a), ", out.output)
+    assert "separation AUC" in out.output and "retest rho" in out.output
     assert "mutant02" in out.output and (tmp_path / "proxy.png").exists()
+    res = json.loads((tmp_path / "proxy.json").read_text())
+    assert set(res["formulas"]) == {r["loss"] for r in res["table"]}
+    assert all(len(r["paper_per_seed"]["f_perf"]) == 2 for r in res["table"])
+
+
+def test_proxy_agreement_tells_separation_from_order() -> None:
+    from benchmarks.bench_proxy import agreement
+
+    def row(q: float, p: float, seeds: list[float]) -> dict:
+        return {"quick_f_perf_adj": q, "paper_f_perf_adj": p, "quick_f_gen_adj": q,
+                "paper_f_gen_adj": p, "paper_per_seed": {"f_perf": seeds, "f_gen": seeds}}
+
+    # three that fail, four that learn; the cheap budget separates them but orders the
+    # learners backwards; the paper seeds agree on the learners' order
+    table = [row(0.1, 0.0, [0.0, 0.0]), row(0.2, 0.0, [0.0, 0.0]), row(0.15, 0.0, [0.0, 0.0]),
+             *[row(0.9 - 0.1 * k, 0.6 + 0.1 * k, [0.6 + 0.1 * k, 0.61 + 0.1 * k])
+               for k in range(4)]]
+    a = agreement(table, resamples=200)["f_perf_adj"]
+    assert a["learned"] == 4 and a["auc"] == 1.0
+    assert a["rho_learned"] == pytest.approx(-1.0)
+    assert a["retest_rho_learned"] == pytest.approx(1.0)
+    lo, hi = a["rho_interval"]
+    assert -1.0 <= lo <= hi <= 1.0
 
 
 def test_bench_spread_prints_every_context_and_the_ranges(tmp_path, monkeypatch) -> None:
