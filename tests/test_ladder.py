@@ -54,7 +54,7 @@ Fitness: Any = deap_classes([1.0, 1.0]).fitness  # type: ignore[attr-defined]
 def config(**kw: object) -> EvolutionConfig:
     base: dict[str, object] = {"population": 8, "generations": 6, "seed": 3,
                                "evaluator": SURROGATE_EVALUATOR, "schedule": "async",
-                               "fidelity": "pendulum"}
+                               "fidelity": "pendulum-quick"}
     return EvolutionConfig(**{**base, **kw})  # type: ignore[arg-type]
 
 
@@ -79,7 +79,7 @@ class _Entry:
 def test_rung_specs_of_the_presets() -> None:
     c = config()
     specs = RungSpecs(c)
-    assert set(LADDERS) >= {"pendulum", "cartpole"} and specs.top == 3
+    assert set(LADDERS) >= {"pendulum", "pendulum-quick", "cartpole"} and specs.top == 3
     assert specs.spec(1).key("d") == c.eval_spec().key("d")  # rung 1: the run's own cache key
     assert [s.budget for s in specs.specs] == ["quick", "medium", "paper"]
     assert [len(s.seeds) for s in specs.specs] == [2, 5, 10]
@@ -302,11 +302,11 @@ def test_resume_after_a_crash_equals_an_uninterrupted_run(tmp_path: Path) -> Non
 
 @pytest.mark.slow
 def test_kill9_then_resume_keeps_every_rungs_records(tmp_path: Path) -> None:
-    """SIGKILL of a real ``metapg evolve --fidelity pendulum`` (serial backend, slowed
+    """SIGKILL of a real ``metapg evolve --fidelity pendulum-quick`` (serial backend, slowed
     surrogate) between checkpoints; ``metapg resume`` redoes no finished evaluation, keeps
     every rung's records and ends as the uninterrupted run."""
-    args = ["--fidelity", "pendulum", "--generations", "5", "--population", "6", "--seed", "2",
-            "--backend", "serial", "--quiet", "--evaluator",
+    args = ["--fidelity", "pendulum-quick", "--generations", "5", "--population", "6",
+            "--seed", "2", "--backend", "serial", "--quiet", "--evaluator",
             "metapg_gp.scoring.surrogate:slow_evaluate"]
     ref = tmp_path / "ref"
     r = runner.invoke(app, ["evolve", "--run-dir", str(ref), *args])
@@ -334,18 +334,20 @@ def test_kill9_then_resume_keeps_every_rungs_records(tmp_path: Path) -> None:
 def test_cli_fidelity(tmp_path: Path) -> None:
     bad = runner.invoke(app, ["evolve", "--run-dir", str(tmp_path / "x"), "--fidelity", "nope",
                               "--quiet", *SURROGATE])
-    one_line_error(bad, "unknown fidelity ladder 'nope'; expected one of: cartpole, pendulum")
+    one_line_error(bad, "unknown fidelity ladder 'nope'; expected one of: cartpole, pendulum, "
+                        "pendulum-quick")
     assert not (tmp_path / "x").exists()
     wrong = runner.invoke(app, ["evolve", "--run-dir", str(tmp_path / "y"), "--fidelity",
                                 "cartpole", "--quiet", *SURROGATE])
     one_line_error(wrong, "made for env 'cartpole'")
     d = tmp_path / "run"
-    ok = runner.invoke(app, ["evolve", "--run-dir", str(d), "--fidelity", "pendulum",
+    ok = runner.invoke(app, ["evolve", "--run-dir", str(d), "--fidelity", "pendulum-quick",
                              "--generations", "3", "--population", "6", "--backend", "serial",
                              "--quiet", *SURROGATE])
     assert ok.exit_code == 0, ok.output
     with RunStore.open(d) as store:
-        assert store.config["fidelity"] == "pendulum" and store.config["schedule"] == "async"
+        assert store.config["fidelity"] == "pendulum-quick"
+        assert store.config["schedule"] == "async"
         assert all("rung_evals" in row for row in store.logbook())
     shown = runner.invoke(app, ["show", str(d)])
     assert shown.exit_code == 0, shown.output
@@ -357,7 +359,32 @@ def test_cli_fidelity(tmp_path: Path) -> None:
     with RunStore.open(d) as store:
         assert len(store.logbook()) == 5
     listed = runner.invoke(app, ["presets"])
-    assert listed.exit_code == 0 and "pendulum (eta 3, env pendulum" in listed.output
+    assert listed.exit_code == 0 and "pendulum-quick (eta 3, env pendulum" in listed.output
+    assert "pendulum (eta 3, env pendulum, from budget paper, protocol train200-eval2000)" \
+        in listed.output
+    quick = runner.invoke(app, ["evolve", "--run-dir", str(tmp_path / "z"), "--fidelity",
+                                "pendulum", "--quiet", *SURROGATE])
+    one_line_error(quick, "starts from budget 'paper'; the run's budget is 'quick'")
+
+
+def test_the_measured_pendulum_ladder_and_its_preset() -> None:
+    """The ladder chosen from the proxy measurement: the paper budget (train200-eval2000)
+    on S_train after the paper hurdle, then on 10 seeds; ``pendulum-ladder`` runs it."""
+    from metapg_gp.search.presets import resolve_config
+
+    c = resolve_config("pendulum-ladder", overrides={"evaluator": SURROGATE_EVALUATOR})
+    assert (c.budget, c.protocol, c.fidelity, c.schedule) == (
+        "paper", "train200-eval2000", "pendulum", "async")
+    specs = RungSpecs(c)
+    assert specs.top == 2 and [s.budget for s in specs.specs] == ["paper", "paper"]
+    assert [len(s.seeds) for s in specs.specs] == [3, 10]
+    assert specs.spec(1).options["hurdle"] and not specs.spec(2).options["hurdle"]
+    assert {s.options["protocol"] for s in specs.specs} == {"train200-eval2000"}
+    with pytest.raises(ConfigError, match="starts from protocol 'train200-eval2000'"):
+        RungSpecs(c.with_(protocol="paper"))
+    # a preset's settings yield to the caller's
+    assert resolve_config("pendulum-ladder", overrides={
+        "evaluator": SURROGATE_EVALUATOR, "schedule": "async", "population": 8}).population == 8
 
 
 def test_rung_summary_counts_the_top_rung_per_cpu_hour() -> None:

@@ -15,9 +15,15 @@ Scores of different rungs are never compared: the population is ranked rung by r
 highest rung first (:func:`stratified_select`, :func:`stratified_rank`), and the front is that
 of the highest rung a usable candidate reached.
 
-The rungs of the two presets, ``pendulum`` and ``cartpole``, are provisional: they are to be
-chosen from the proxy measurement (``metapg bench proxy``: each rung's Spearman rho against
-the paper budget, and its CPU cost).
+The ``pendulum`` ladder is chosen from the proxy measurement (``metapg bench proxy``,
+``docs/results/proxy/README.md``): on Pendulum the quick and medium budgets tell the losses
+that learn from those that do not without error (separation AUC 1.0) but do not order the
+losses that learn (Spearman rho among them near or below 0), while the paper budget's own
+single-seed scores do, weakly (retest rho ~0.37 among them). So its rung 1 is the paper budget
+itself (protocol ``train200-eval2000``) on S_train after the paper hurdle, and its rung 2 the
+same evaluation on 10 seeds, where seed noise is smaller (Spearman-Brown reliability ~0.85
+against ~0.64 on 3 seeds). ``pendulum-quick`` (quick, medium on 5 seeds, paper on 10) is the
+ladder for a run that must stay at the quick budget; ``cartpole``'s rungs are not measured.
 """
 
 from __future__ import annotations
@@ -66,6 +72,7 @@ class Ladder:
         rungs: The rungs above rung 1, cheapest first (rung 2, 3, ...).
         budget: The run budget rung 1 must be (the ladder is built on it).
         env: The env it is made for (None: any env).
+        protocol: The protocol rung 1 must evaluate (None: any).
         description: One line for users.
     """
 
@@ -74,6 +81,7 @@ class Ladder:
     rungs: tuple[Rung, ...]
     budget: str = "quick"
     env: str | None = None
+    protocol: str | None = None
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -90,15 +98,21 @@ class Ladder:
         return len(self.rungs) + 1
 
 
-_PROVISIONAL = "Provisional rungs, to be chosen from the proxy measurement (metapg bench proxy)."
+_PENDULUM_PROTOCOL = "train200-eval2000"
 LADDERS: Registry[Ladder] = Registry("fidelity ladder", {lad.name: lad for lad in (
-    Ladder(name="pendulum", eta=3, env="pendulum", rungs=(
-        Rung(budget="medium", seeds=5, protocol="train200-eval2000"),
-        Rung(budget="paper", seeds=10, protocol="train200-eval2000")),
-        description=_PROVISIONAL),
+    Ladder(name="pendulum", eta=3, env="pendulum", budget="paper", protocol=_PENDULUM_PROTOCOL,
+           rungs=(Rung(budget="paper", seeds=10, protocol=_PENDULUM_PROTOCOL),),
+           description="Chosen from the proxy measurement (docs/results/proxy): the paper "
+                       "budget on S_train, then on 10 seeds (preset pendulum-ladder)."),
+    Ladder(name="pendulum-quick", eta=3, env="pendulum", rungs=(
+        Rung(budget="medium", seeds=5, protocol=_PENDULUM_PROTOCOL),
+        Rung(budget="paper", seeds=10, protocol=_PENDULUM_PROTOCOL)),
+        description="For runs at the quick budget; measured (docs/results/proxy): neither "
+                    "quick nor medium orders the losses that learn, so promotion among them "
+                    "is close to chance."),
     Ladder(name="cartpole", eta=3, env="cartpole", rungs=(
         Rung(budget="medium", seeds=5), Rung(budget="paper", seeds=10)),
-        description=_PROVISIONAL),
+        description="Provisional rungs: not measured by the proxy benchmark on Cartpole."),
 )})
 
 
@@ -167,6 +181,10 @@ class RungSpecs:
         if ladder.budget != config.budget:
             raise ConfigError(f"{where} starts from budget {ladder.budget!r}; the run's budget "
                               f"is {config.budget!r}")
+        own = get_budget(config.budget).spec(config.env, protocol=config.protocol).protocol
+        if ladder.protocol is not None and own != ladder.protocol:
+            raise ConfigError(f"{where} starts from protocol {ladder.protocol!r}; the run's "
+                              f"protocol is {own!r} (--protocol {ladder.protocol})")
         unstable = [n for n in config.objective_names if n.startswith("instability")]
         if unstable:
             raise ConfigError(f"{where}: objective {unstable[0]!r} needs the warm start's "
@@ -294,8 +312,9 @@ def describe_ladders() -> str:
         rungs = "; ".join(f"rung {k}: {r.budget}, {r.seeds or 'S_train'} seeds"
                           + (f", {r.protocol}" if r.protocol else "")
                           for k, r in enumerate(lad.rungs, start=2))
+        start = lad.budget + (f", protocol {lad.protocol}" if lad.protocol else "")
         lines.append(f"{lad.name} (eta {lad.eta}, env {lad.env or 'any'}, from budget "
-                     f"{lad.budget}): {rungs}. {lad.description}")
+                     f"{start}): {rungs}. {lad.description}")
     return "\n".join(lines)
 
 

@@ -12,7 +12,7 @@ the "quick" training budget and still show a front; the budgets themselves are i
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,8 @@ class Preset:
         budget: Training budget name ("quick" or "paper").
         max_size: Maximum graph size.
         description: One line for ``metapg presets``.
+        settings: Further :class:`EvolutionConfig` fields (``protocol``, ``schedule``,
+            ``fidelity``, ...); overrides win over them.
     """
 
     name: str
@@ -46,6 +48,7 @@ class Preset:
     budget: str
     max_size: int = 60
     description: str = ""
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
     def config(self, **overrides: Any) -> EvolutionConfig:
         """The run config of this preset with ``overrides`` (None values are ignored).
@@ -59,7 +62,7 @@ class Preset:
                                 "generations": self.generations,
                                 "max_evaluations": self.max_evaluations, "budget": self.budget,
                                 "max_size": self.max_size, "preset": self.name,
-                                **EvolutionConfig.seed_sets(n)}
+                                **EvolutionConfig.seed_sets(n), **self.settings}
         base.update({k: v for k, v in overrides.items() if v is not None})
         return EvolutionConfig(**base)
 
@@ -84,6 +87,13 @@ PRESETS: Registry[Preset] = Registry("preset", {p.name: p for p in (
     Preset(name="pendulum-quick", env="pendulum", population=12, generations=5,
            max_evaluations=None, seeds=2, budget="quick",
            description="smoke run: a small front on Gym Pendulum in < 10 min on 2 cores"),
+    Preset(name="pendulum-ladder", env="pendulum", population=24, generations=None,
+           max_evaluations=400, seeds=3, budget="paper",
+           settings={"protocol": "train200-eval2000", "schedule": "async",
+                     "fidelity": "pendulum"},
+           description="discovery on Gym Pendulum: the paper budget (protocol "
+                       "train200-eval2000) on 3 seeds after the paper hurdle, the top third "
+                       "re-scored on 10 seeds (fidelity ladder 'pendulum'), async"),
     _paper("pendulum", "Gym Pendulum"),
     _paper("cartpole", "RWRL Cartpole"),
     _paper("walker", "RWRL Walker"),
