@@ -170,6 +170,24 @@ def _mean_pair_rho(rows: list[list[float]]) -> float | None:
     return sum(rhos) / len(rhos) if rhos else None
 
 
+def _bootstrap_rho(q: Any, p: Any, rng: Any, resamples: int) -> list[float]:
+    """Spearman's rho of ``resamples`` bootstrap resamples of the pairs (undefined ones,
+    from a resample of ties, dropped)."""
+    from scipy.stats import spearmanr
+
+    boot = [spearmanr(q[i], p[i]).statistic
+            for i in (rng.integers(0, len(q), len(q)) for _ in range(resamples))]
+    return [float(b) for b in boot if b == b]
+
+
+def _interval(boot: list[float]) -> list[float] | None:
+    """The 95 % percentile interval of ``boot`` (None when empty)."""
+    import numpy as np
+
+    return [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))] if boot \
+        else None
+
+
 def agreement(table: list[dict[str, Any]], *, learned: float = 0.5, resamples: int = 2000,
               seed: int = 0) -> dict[str, dict[str, Any]]:
     """Per adjusted score: rho's bootstrap interval, the separation (AUC) of the losses that
@@ -184,21 +202,21 @@ def agreement(table: list[dict[str, Any]], *, learned: float = 0.5, resamples: i
     for m, per_seed in (("f_perf_adj", "f_perf"), ("f_gen_adj", "f_gen")):
         q = np.array([r[f"quick_{m}"] for r in table], dtype=float)
         p = np.array([r[f"paper_{m}"] for r in table], dtype=float)
-        boot = [spearmanr(q[i], p[i]).statistic
-                for i in (rng.integers(0, len(q), len(q)) for _ in range(resamples))]
-        boot = [b for b in boot if b == b]
+        boot = _bootstrap_rho(q, p, rng, resamples)
         pos, neg = q[good], q[~good]
         auc = (float(((pos[:, None] > neg[None, :]) + 0.5 * (pos[:, None] == neg[None, :]))
                      .mean()) if len(pos) and len(neg) else None)
         inside = (float(spearmanr(q[good], p[good]).statistic) if good.sum() >= 4 else None)
+        inside_boot = _bootstrap_rho(q[good], p[good], rng, resamples) if inside is not None \
+            else []
         retest = _mean_pair_rho([r["paper_per_seed"][per_seed] for r, g in zip(table, good)
                                  if g and r["paper_per_seed"].get(per_seed)])
         k = min((len(r["paper_per_seed"].get(per_seed, ())) for r in table), default=0)
         reliability = (k * retest / (1 + (k - 1) * retest)
                        if retest is not None and retest > 0 and k else None)
-        out[m] = {"rho_interval": ([float(np.percentile(boot, 2.5)),
-                                    float(np.percentile(boot, 97.5))] if boot else None),
+        out[m] = {"rho_interval": _interval(boot),
                   "learned": int(good.sum()), "auc": auc, "rho_learned": inside,
+                  "rho_learned_interval": _interval(inside_boot),
                   "retest_rho_learned": retest, "reliability_learned": reliability}
     return out
 
@@ -215,12 +233,13 @@ def format_result(res: dict[str, Any], args: Args) -> str:
              *[f"Spearman rho of {m}: {rho:.3f} (p = {p:.2g})"
                for m, (rho, p) in res["spearman"].items()], ""]
     for m, a in res["agreement"].items():
-        lo_hi = a["rho_interval"]
+        lo_hi, inner = a["rho_interval"], a["rho_learned_interval"]
         lines.append(
             f"{m}: rho 95% bootstrap interval "
             f"[{_fmt(lo_hi and lo_hi[0])}, {_fmt(lo_hi and lo_hi[1])}]; "
             f"{a['learned']} losses learn at the paper budget (f_perf_adj >= {args.learned}): "
-            f"separation AUC {_fmt(a['auc'])}, rho among them {_fmt(a['rho_learned'])}, "
+            f"separation AUC {_fmt(a['auc'])}, rho among them {_fmt(a['rho_learned'])} "
+            f"[{_fmt(inner and inner[0])}, {_fmt(inner and inner[1])}], "
             f"the paper budget's retest rho among them {_fmt(a['retest_rho_learned'])} "
             f"(reliability of its {len(res['seeds'])}-seed ranking "
             f"{_fmt(a['reliability_learned'])})")
