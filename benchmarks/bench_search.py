@@ -35,7 +35,12 @@ candidates per logbook row, i.e. per generation for the generational schedule.
   ``population`` children), ``repeats`` runs each of ``evaluations`` trained evaluations:
   the front's hypervolume against trained evaluations, mean and range over repeats; each
   method's training CPU-hours per run, new graphs per generation and share of clone offspring;
-  the plot against trained evaluations and against CPU-hours. ``--methods`` picks some;
+  the plot against trained evaluations and against CPU-hours. A front found on S_train can be
+  partly seed noise (``docs/results/proxy/README.md``: among losses that learn, Pendulum's
+  differences are of the size of seed noise), so each finished run's front is also re-scored
+  on S_valid at the same budget (``metapg validate``, ``--held-out``; warm-start SAC beside
+  it on the same seeds): the held-out hypervolume of the validated front is the figure that
+  cannot be won by fitting S_train's noise. ``--methods`` picks some;
   ``--run-dir`` keeps every run's store, so a killed benchmark resumes (a finished run is read
   back, a killed one continues after its last finished generation).
 """
@@ -91,6 +96,8 @@ class Args:
     a killed one continues after its last finished generation (empty: temporary stores)"""
     evaluator: str = ""
     """evaluator import path, schedules and methods parts (empty: the real evaluate)"""
+    held_out: bool = True
+    """methods part: re-score each finished run's front on S_valid (metapg validate)"""
     out: str = ""
     """folder for the tables, JSON and plots (empty: print only)"""
 
@@ -285,19 +292,48 @@ def bench_methods(args: Args) -> dict[str, Any]:
         raise SystemExit(f"unknown method {unknown[0]!r}; expected one of: {', '.join(classes)}")
     classes["regularized"].tournament = args.tournament
     out: dict[str, list[dict[str, Any]]] = {m: [] for m in chosen}
-    for repeat in range(args.repeats):
-        for name in chosen:
-            cfg = _open_ended(get_preset("pendulum-quick"),
-                seed=args.seed + repeat, population=args.population,
-                max_evaluations=args.evaluations, evaluator=args.evaluator or None,
-                remutate=args.remutate if name == "nsga2-remutate" else 0,
-                **OPERATORS.get(name, {}))
-            random.seed(repeat)
-            store_dir = Path(args.run_dir) / f"{name}-r{repeat}" if args.run_dir else None
-            with ProcessBackend(args.workers) as backend:
-                res = method_run(cfg, classes[name], backend, store_dir)
-            out[name].append(res)
+    with tempfile.TemporaryDirectory() as scratch:
+        root = Path(args.run_dir or scratch)
+        for repeat in range(args.repeats):
+            for name in chosen:
+                cfg = _open_ended(get_preset("pendulum-quick"),
+                    seed=args.seed + repeat, population=args.population,
+                    max_evaluations=args.evaluations, evaluator=args.evaluator or None,
+                    remutate=args.remutate if name == "nsga2-remutate" else 0,
+                    **OPERATORS.get(name, {}))
+                random.seed(repeat)
+                store_dir = root / f"{name}-r{repeat}"
+                with ProcessBackend(args.workers) as backend:
+                    res = method_run(cfg, classes[name], backend, store_dir)
+                    if args.held_out:
+                        res = {**res, "held_out": held_out(store_dir, backend)}
+                out[name].append(res)
     return out
+
+
+def held_out(store_dir: Path, backend: Any) -> dict[str, Any]:
+    """Meta-validation of a finished run's front (S_valid, the run's budget; cached in its
+    store, so a second call trains nothing): the validated front's hypervolume and best
+    scores, and warm-start SAC's scores on the same seeds."""
+    from metapg_gp.search.nsga import hypervolume, objective_values
+    from metapg_gp.search.phases import validate
+    from metapg_gp.search.results import RunView
+    from metapg_gp.search.store import RunStore
+
+    entry = validate(store_dir, backend=backend)
+    with RunStore.open(store_dir, readonly=True) as store:
+        view = RunView(store)
+        objectives = view.config.objectives
+        values = [objective_values(m.validation, objectives) for m in view.members
+                  if m.validation is not None]
+        ref = view.reference.validation if view.reference is not None else None
+        return {"seeds": entry["seeds"], "validated": len(view.validated),
+                "front": len(values),
+                "hypervolume": hypervolume(values, [w for _, w in objectives]),
+                "best": {n: max((v[i] for v in values), default=float("nan"))
+                         for i, (n, _) in enumerate(objectives)},
+                "warm_start": ({n: ref.scores.get(n, float("nan")) for n, _ in objectives}
+                               if ref is not None else None)}
 
 
 def method_run(config: Any, kind: type, backend: Any, store_dir: Path | None
@@ -402,7 +438,37 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
     lines.append("CPU-h: training CPU per run, mean [min, max]; new graphs/gen: offspring not "
                  "seen before (trained or invalid) per generation after the first; clone "
                  "share: offspring answered by the cache")
+    held = {m: [r["held_out"] for r in runs if r.get("held_out")] for m, runs in res.items()}
+    if any(held.values()):
+        lines += ["", "held out: each run's final front re-scored on S_valid (metapg validate, "
+                      "same budget); hypervolume of the front on S_train and of the validated "
+                      "front on S_valid, mean [min, max] over "
+                      "repeats; best f_perf_adj / f_gen_adj of a member, mean over repeats; "
+                      "warm-start SAC on the same seeds",
+                  f"{'method':<14}{'S_train hv':>24}{'S_valid hv':>24}{'best perf':>11}"
+                  f"{'best gen':>10}{'SAC perf':>10}{'SAC gen':>9}"]
+        for method, runs in held.items():
+            if not runs:
+                continue
+            train = [r["log"][-1]["hypervolume"] for r in res[method]
+                     if r.get("held_out") and r["log"]]
+            hv = [r["hypervolume"] for r in runs]
+            names = list(runs[0]["best"])
+            best = [sum(r["best"][n] for r in runs) / len(runs) for n in names]
+            sac = [r["warm_start"] for r in runs if r["warm_start"]]
+            sac_mean = [sum(w[n] for w in sac) / len(sac) if sac else float("nan")
+                        for n in names]
+            lines.append(f"{method:<14}{_spread(train):>24}{_spread(hv):>24}"
+                         + "".join(f"{b:>11.3f}" for b in best[:1])
+                         + "".join(f"{b:>10.3f}" for b in best[1:2])
+                         + "".join(f"{b:>10.3f}" for b in sac_mean[:1])
+                         + "".join(f"{b:>9.3f}" for b in sac_mean[1:2]))
     return "\n".join(lines)
+
+
+def _spread(xs: list[float]) -> str:
+    """``mean [min, max]`` of ``xs``."""
+    return f"{sum(xs) / len(xs):.4f} [{min(xs):.4f}, {max(xs):.4f}]" if xs else "n/a"
 
 
 def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:

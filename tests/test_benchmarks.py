@@ -67,13 +67,18 @@ def test_bench_search_prints_every_part(tmp_path) -> None:
                      "--mix", "0.5,0.02,0.05"],
              r"async\s+\d+\s+\d+\s+\d+\s+\d+\s+\d+\.\d%\s+\d+\.\d"),
             ("methods", ["--repeats", "1", "--evaluations", "3", "--workers", "1"],
-             r"regularized\s+\d\.\d{4} \[")):
+             r"regularized\s+\d\.\d{4} \[\d\.\d{4}, \d\.\d{4}\]\s+\d\.\d{4} \[")):
         out = runner.invoke(app, ["bench", "search", "--part", part, *common, *extra])
         assert out.exit_code == 0, out.output
         assert re.search(pattern, out.output), out.output
         assert (tmp_path / f"search-{part}.json").exists()
     assert (tmp_path / "search-methods.png").exists()
     assert (tmp_path / "search-schedules.png").exists()
+    held = json.loads((tmp_path / "search-methods.json").read_text())
+    for runs in held.values():  # every run's front re-scored on S_valid, SAC beside it
+        out = runs[0]["held_out"]
+        assert out["seeds"] == [1000, 1001] and out["front"] >= 1
+        assert out["hypervolume"] >= 0 and set(out["warm_start"]) == {"f_perf_adj", "f_gen_adj"}
 
 
 def test_bench_proxy_prints_the_rank_correlations(tmp_path) -> None:
