@@ -24,6 +24,14 @@ run resumes arm by arm.
   ``+gamma grad min_i Q_targ_i(s_{t+1}, ã_{t+1})``.
 - ``walker_perf_sg_min``: as ``walker_perf_sg`` with ``min_i Q_i(s_t, ã_t)`` for the
   unindexed ``Q(s_t, ã_t)`` (the zoo reads it as the mean over the two critics).
+- ``walker_gen``: the paper's Walker generalizer (App. E.1) as the zoo encodes it; its
+  critic target bootstraps from the *online* critic, ``r + gamma (Q_i(s_{t+1}, ã_{t+1}) -
+  0.1 log pi(ã_{t+1}|s_{t+1}))``, whose value carries gradient into the critic (a residual
+  gradient; only target-critic values are constants here).
+- ``walker_gen_sg``: the same with that bootstrapped value behind a stop-gradient in the
+  critic loss (the semi-gradient TD update every SAC implementation makes); the policy loss
+  unchanged. If it learns where ``walker_gen`` does not, the paper's implementation most
+  likely treated the whole TD target as a constant.
 - ``gradients``: EvolvedSAC trained with ``walker_perf_sg`` (one seed); every 5,000 steps,
   on 1,024 replay transitions, the two policy-gradient terms of the printed loss are
   measured apart: ``g_now = grad_theta -mean_i Q_i(s_t, ã_t)`` and ``g_next = grad_theta
@@ -47,7 +55,7 @@ import numpy as np
 from benchmarks.settings import command, parse_settings
 
 Arm = Literal["sb3-sac", "sb3-sac-rs1", "sac", "walker_perf", "walker_perf_sb3", "walker_perf_sg",
-              "walker_perf_sg_min", "gradients"]
+              "walker_perf_sg_min", "walker_gen", "walker_gen_sg", "gradients"]
 ARMS: tuple[Arm, ...] = get_args(Arm)
 GRADIENT_EVERY = 5000
 GRADIENT_BATCH = 1024
@@ -70,6 +78,20 @@ def _walker_variant(stop_target: bool, min_q: bool) -> Any:
         q_pi = b.op("min_last", q_pi)
     pol = b.op("sub", b.op("stop_gradient", y) if stop_target else y, q_pi)
     return b.build(pol, b.op("sqdiff", y, qsa), name="walker_perf_variant")
+
+
+def _walker_gen_sg() -> Any:
+    """The paper's Walker generalizer with its critic's bootstrapped value a constant."""
+    from metapg_gp.zoo import GraphBuilder, LossTerms
+
+    b = GraphBuilder()
+    t = LossTerms(b)
+    lp01 = b.op("scale_0p1", t.lpn)
+    qn = t.q("critic", b.s_next, t.an)
+    ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
+    pol = b.op("sub", ratio, t.minq("critic", b.s, t.an))
+    y = t.target(b.op("stop_gradient", b.op("sub", qn, lp01)))
+    return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_gen_sg")
 
 
 def gradient_terms(model: Any, batch_size: int = GRADIENT_BATCH) -> dict[str, float]:
@@ -152,8 +174,9 @@ def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> di
     elif arm == "walker_perf_sb3":
         run = train_sb3("evolved-sac", spec, seeds, episodes, hp, graph="walker_perf")
     else:
-        graph: Any = arm if arm in ("sac", "walker_perf") else _walker_variant(
-            stop_target=True, min_q=arm.endswith("_min"))
+        graph: Any = (arm if arm in ("sac", "walker_perf", "walker_gen")
+                      else _walker_gen_sg() if arm == "walker_gen_sg"
+                      else _walker_variant(stop_target=True, min_q=arm.endswith("_min")))
         run = train_lockstep(graph, lambda s: spec.make(seed=s), seeds, hp, total_steps=total)
     train_wall = time.monotonic() - start
     raw = evaluate_policy_grid(run.policy, spec, [spec.config()], eval_episodes, seeds,
