@@ -17,9 +17,11 @@ values: 72 grid configs instead of 1,520, the same ranges and the same f_gen for
 quick Ant evaluation costs ~5 CPU-minutes with 4 seeds on this 2-core machine
 (docs/results/ant-quick).
 
-``medium`` sits between the two, the provisional middle rung of the fidelity ladders
-(:mod:`metapg_gp.search.ladder`): the quick networks and hurdle, more training episodes
-(Pendulum 100, Cartpole and Walker 30, Ant and Humanoid 50) and 10 evaluation episodes.
+``medium`` sits between the two, the middle rung of the ``pendulum-quick`` and ``cartpole``
+fidelity ladders (:mod:`metapg_gp.search.ladder`; on Pendulum the proxy benchmark found it
+ranks no better than quick, ``docs/results/proxy/README.md``): the quick networks and
+hurdle, more training episodes (Pendulum 100, Cartpole and Walker 30, Ant and Humanoid 50)
+and 10 evaluation episodes.
 
 Every budget has a CPU limit per seed and training step: a candidate whose training costs far
 more than SAC's (denormal arithmetic, say) stops with status ``timed_out``. It counts CPU
@@ -214,9 +216,9 @@ BUDGETS: Registry[Budget] = Registry("budget", {
                     protocols={"pendulum": "train200-eval200"},
                     hurdle=Hurdle(train_episodes=40, eval_episodes=3, threshold=0.5,
                                   hyperparams=_QUICK_HP)),
-    # Provisional middle rung of the fidelity ladders (metapg_gp.search.ladder): the quick
-    # networks trained longer and evaluated on more episodes; its size is to be chosen from
-    # the proxy measurement (``metapg bench proxy``), as the ladders' rungs are.
+    # Middle rung of the pendulum-quick and cartpole ladders (metapg_gp.search.ladder): the
+    # quick networks trained longer and evaluated on more episodes. Measured on Pendulum
+    # (metapg bench proxy): it orders the losses that learn no better than quick.
     "medium": Budget(name="medium", train_episodes={"pendulum": 100, "cartpole": 30,
                                                     "walker": 30, "ant": 50, "humanoid": 50},
                      eval_episodes=10, hyperparams=_QUICK_HP,
