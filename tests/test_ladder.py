@@ -362,6 +362,7 @@ def test_cli_fidelity(tmp_path: Path) -> None:
     assert listed.exit_code == 0 and "pendulum-quick (eta 3, env pendulum" in listed.output
     assert "pendulum (eta 3, env pendulum, from budget paper, protocol train200-eval2000)" \
         in listed.output
+    assert "(protocol train200-eval2000)" in listed.output  # pendulum-ladder's own protocol
     quick = runner.invoke(app, ["evolve", "--run-dir", str(tmp_path / "z"), "--fidelity",
                                 "pendulum", "--quiet", *SURROGATE])
     one_line_error(quick, "starts from budget 'paper'; the run's budget is 'quick'")

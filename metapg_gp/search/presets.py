@@ -180,23 +180,24 @@ def describe_presets() -> str:
     for p, r in zip(PRESETS.values(), rows):
         lines.append("  ".join(x.ljust(w) for x, w in zip(r, widths)).rstrip())
         lines.append(f"    {p.description}")
-        budget = budget_description(p.budget, p.env)
+        budget = budget_description(p.budget, p.env, p.settings.get("protocol"))
         if budget:
             lines.append(f"    {budget}")
     return "\n".join(lines)
 
 
-def budget_description(budget: str, env: str) -> str:
+def budget_description(budget: str, env: str, protocol: str | None = None) -> str:
     """What a budget means on an env (from :mod:`metapg_gp.scoring.budgets`); empty if unknown.
 
     Args:
         budget: Budget name.
         env: Env name.
+        protocol: Episode-length protocol (None: the budget's for the env).
     """
     try:
         from metapg_gp.scoring.budgets import get_budget
 
         plan = get_budget(budget)
-        return plan.describe(plan.spec(env))
+        return plan.describe(plan.spec(env, protocol=protocol))
     except ConfigError:
         return ""
