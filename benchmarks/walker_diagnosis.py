@@ -80,20 +80,6 @@ def _walker_variant(stop_target: bool, min_q: bool) -> Any:
     return b.build(pol, b.op("sqdiff", y, qsa), name="walker_perf_variant")
 
 
-def _walker_gen_sg() -> Any:
-    """The paper's Walker generalizer with its critic's bootstrapped value a constant."""
-    from metapg_gp.zoo import GraphBuilder, LossTerms
-
-    b = GraphBuilder()
-    t = LossTerms(b)
-    lp01 = b.op("scale_0p1", t.lpn)
-    qn = t.q("critic", b.s_next, t.an)
-    ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
-    pol = b.op("sub", ratio, t.minq("critic", b.s, t.an))
-    y = t.target(b.op("stop_gradient", b.op("sub", qn, lp01)))
-    return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_gen_sg")
-
-
 def gradient_terms(model: Any, batch_size: int = GRADIENT_BATCH) -> dict[str, float]:
     """The two policy-gradient terms of the printed Walker performer on a replay batch."""
     import torch
@@ -162,6 +148,7 @@ def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> di
     from metapg_gp.envs.registry import get_env
     from metapg_gp.train.baselines import train_sb3
     from metapg_gp.train.lockstep import train_lockstep
+    from metapg_gp.zoo import walker_gen
 
     spec = get_env("walker")
     hp = spec.hyperparams
@@ -175,7 +162,7 @@ def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> di
         run = train_sb3("evolved-sac", spec, seeds, episodes, hp, graph="walker_perf")
     else:
         graph: Any = (arm if arm in ("sac", "walker_perf", "walker_gen")
-                      else _walker_gen_sg() if arm == "walker_gen_sg"
+                      else walker_gen(constant_bootstrap=True) if arm == "walker_gen_sg"
                       else _walker_variant(stop_target=True, min_q=arm.endswith("_min")))
         run = train_lockstep(graph, lambda s: spec.make(seed=s), seeds, hp, total_steps=total)
     train_wall = time.monotonic() - start

@@ -125,16 +125,24 @@ def walker_perf() -> LossGraph:
     return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_perf")
 
 
-def walker_gen() -> LossGraph:
-    """RWRL Walker best generalizer (App. E.1)."""
+def walker_gen(*, constant_bootstrap: bool = False) -> LossGraph:
+    """RWRL Walker best generalizer (App. E.1).
+
+    Args:
+        constant_bootstrap: Put the critic target's bootstrapped value, which reads the
+            *online* critic, behind a stop-gradient (a reading the Walker diagnosis measures,
+            ``benchmarks/walker_diagnosis.py``); False: the printed equation, the zoo's loss.
+    """
     b = GraphBuilder()
     t = LossTerms(b)
     lp01 = b.op("scale_0p1", t.lpn)
     qn = t.q("critic", b.s_next, t.an)
     ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
     pol = b.op("sub", ratio, t.minq("critic", b.s, t.an))
-    y = t.target(b.op("sub", qn, lp01))
-    return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_gen")
+    boot = b.op("sub", qn, lp01)
+    y = t.target(b.op("stop_gradient", boot) if constant_bootstrap else boot)
+    name = "walker_gen_sg" if constant_bootstrap else "walker_gen"
+    return b.build(pol, b.op("sqdiff", y, t.qsa), name=name)
 
 
 def pendulum_perf() -> LossGraph:
