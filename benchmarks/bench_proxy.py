@@ -209,9 +209,10 @@ def agreement(table: list[dict[str, Any]], *, learned: float = 0.5, resamples: i
         inside = (float(spearmanr(q[good], p[good]).statistic) if good.sum() >= 4 else None)
         inside_boot = _bootstrap_rho(q[good], p[good], rng, resamples) if inside is not None \
             else []
-        retest = _mean_pair_rho([r["paper_per_seed"][per_seed] for r, g in zip(table, good)
-                                 if g and r["paper_per_seed"].get(per_seed)])
-        k = min((len(r["paper_per_seed"].get(per_seed, ())) for r in table), default=0)
+        rows = [r["paper_per_seed"][per_seed] for r, g in zip(table, good)
+                if g and r["paper_per_seed"].get(per_seed)]
+        retest = _mean_pair_rho(rows)
+        k = min((len(r) for r in rows), default=0)  # the seeds the retest rho pairs
         reliability = (k * retest / (1 + (k - 1) * retest)
                        if retest is not None and retest > 0 and k else None)
         out[m] = {"rho_interval": _interval(boot),

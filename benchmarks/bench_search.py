@@ -421,8 +421,7 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
     for method, runs in res.items():
         cells = []
         for m in marks:
-            hv = [_hv_at(r["log"], m) for r in runs]
-            cells.append(f"{sum(hv) / len(hv):.4f} [{min(hv):.4f}, {max(hv):.4f}]")
+            cells.append(_spread([_hv_at(r["log"], m) for r in runs]))
         lines.append(f"{method:<14}" + "".join(f"{c:>24}" for c in cells))
     lines.append(f"{'method':<14}{'CPU-h':>22}{'new graphs/gen':>16}{'clone share':>13}")
     for method, runs in res.items():
@@ -431,8 +430,7 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
         new = [r["evals"] + r.get("invalid", 0) for r in later]
         made = sum(r["evals"] + r.get("invalid", 0) + r.get("cache_hits", 0) for r in later)
         clones = sum(r.get("cache_hits", 0) for r in later) / made if made else float("nan")
-        spread = f"{sum(cpu) / len(cpu):.2f} [{min(cpu):.2f}, {max(cpu):.2f}]"
-        lines.append(f"{method:<14}{spread:>22}"
+        lines.append(f"{method:<14}{_spread(cpu, 2):>22}"
                      f"{(sum(new) / len(new) if new else float('nan')):>16.1f}"
                      f"{100 * clones:>12.0f}%")
     lines.append("CPU-h: training CPU per run, mean [min, max]; new graphs/gen: offspring not "
@@ -466,9 +464,11 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
     return "\n".join(lines)
 
 
-def _spread(xs: list[float]) -> str:
+def _spread(xs: list[float], digits: int = 4) -> str:
     """``mean [min, max]`` of ``xs``."""
-    return f"{sum(xs) / len(xs):.4f} [{min(xs):.4f}, {max(xs):.4f}]" if xs else "n/a"
+    if not xs:
+        return "n/a"
+    return f"{sum(xs) / len(xs):.{digits}f} [{min(xs):.{digits}f}, {max(xs):.{digits}f}]"
 
 
 def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:
