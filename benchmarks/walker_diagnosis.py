@@ -38,6 +38,15 @@ run resumes arm by arm.
   gamma min_i Q_targ_i(s_{t+1}, ã_{t+1})`` (gamma with the done mask, as the graph's input):
   their norms, their cosine and ``|g_now + g_next| / |g_now|``, the fraction of the policy
   signal the printed loss keeps.
+- ``walker_gen_probe``: EvolvedSAC trained with ``walker_gen`` as printed (one seed); every
+  5,000 steps, on 1,024 replay transitions, what its policy loss's entropy-like term
+  ``0.2 log pi / (Q_i(s_{t+1}, ã_{t+1}) - 0.1 log pi)`` does: its derivative in ``log pi``
+  is ``0.2 Q_i / (Q_i - 0.1 log pi)^2``, entropy-seeking where ``Q_i > 0`` and
+  entropy-collapsing where ``Q_i < 0``. Logged: the entropy, the means of ``Q_i(s_{t+1},
+  ã_{t+1})`` and ``Q_i(s_t, a_t)``, the share of ``Q_i(s_{t+1}, ã_{t+1}) < 0`` and of a
+  negative denominator, the policy-gradient norms of the term and of the improvement term
+  ``-min_i Q_i(s_t, ã_{t+1})``, and the cosine of the term's gradient with ``grad mean log
+  pi`` (negative: a descent step on the term lowers the entropy).
 """
 
 from __future__ import annotations
@@ -55,7 +64,7 @@ import numpy as np
 from benchmarks.settings import command, parse_settings
 
 Arm = Literal["sb3-sac", "sb3-sac-rs1", "sac", "walker_perf", "walker_perf_sb3", "walker_perf_sg",
-              "walker_perf_sg_min", "walker_gen", "walker_gen_sg", "gradients"]
+              "walker_perf_sg_min", "walker_gen", "walker_gen_sg", "gradients", "walker_gen_probe"]
 ARMS: tuple[Arm, ...] = get_args(Arm)
 GRADIENT_EVERY = 5000
 GRADIENT_BATCH = 1024
@@ -80,6 +89,20 @@ def _walker_variant(stop_target: bool, min_q: bool) -> Any:
     return b.build(pol, b.op("sqdiff", y, qsa), name="walker_perf_variant")
 
 
+def _flat_grad(value: Any, params: list[Any]) -> Any:
+    import torch
+
+    grads = torch.autograd.grad(value, params, allow_unused=True, retain_graph=True)
+    return torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
+                      for g, p in zip(grads, params, strict=True)])
+
+
+def _cosine(x: Any, y: Any) -> float:
+    import torch
+
+    return float(torch.dot(x, y) / max(float(x.norm() * y.norm()), 1e-30))
+
+
 def gradient_terms(model: Any, batch_size: int = GRADIENT_BATCH) -> dict[str, float]:
     """The two policy-gradient terms of the printed Walker performer on a replay batch."""
     import torch
@@ -87,54 +110,86 @@ def gradient_terms(model: Any, batch_size: int = GRADIENT_BATCH) -> dict[str, fl
     data = model.replay_buffer.sample(batch_size)
     params = [p for p in model.actor.parameters() if p.requires_grad]
     gamma = model.gamma * (1.0 - data.dones)
-
-    def flat_grad(value: torch.Tensor) -> torch.Tensor:
-        grads = torch.autograd.grad(value, params, allow_unused=True)
-        return torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
-                          for g, p in zip(grads, params, strict=True)])
-
     a_now, _ = model.actor.action_log_prob(data.observations)
     q_now = torch.cat(model.critic(data.observations, a_now), dim=1).mean(dim=1, keepdim=True)
-    g_now = flat_grad(-q_now.mean())
+    g_now = _flat_grad(-q_now.mean(), params)
     a_next, _ = model.actor.action_log_prob(data.next_observations)
     q_next = torch.cat(model.critic_target(data.next_observations, a_next), dim=1)
-    g_next = flat_grad((gamma * q_next.min(dim=1, keepdim=True).values).mean())
+    g_next = _flat_grad((gamma * q_next.min(dim=1, keepdim=True).values).mean(), params)
     n_now, n_next = float(g_now.norm()), float(g_next.norm())
-    return {"norm_now": n_now, "norm_next": n_next,
-            "cosine": float(torch.dot(g_now, g_next) / max(n_now * n_next, 1e-30)),
+    return {"norm_now": n_now, "norm_next": n_next, "cosine": _cosine(g_now, g_next),
             "kept": float((g_now + g_next).norm()) / max(n_now, 1e-30)}
 
 
-def run_gradients(seeds: list[int], episodes: int) -> dict[str, Any]:
-    """Train EvolvedSAC with ``walker_perf_sg`` and log :func:`gradient_terms` as it learns."""
+def gen_terms(model: Any, batch_size: int = GRADIENT_BATCH) -> dict[str, float]:
+    """What the printed Walker generalizer's entropy-like policy term does on a replay batch
+    (the ``walker_gen_probe`` arm; the ``div`` op's epsilon as in the graph)."""
+    import torch
+
+    from primitives.actor_critic import EPS
+
+    data = model.replay_buffer.sample(batch_size)
+    params = [p for p in model.actor.parameters() if p.requires_grad]
+    obs, nxt = data.observations, data.next_observations
+    a_next, lp_next = model.actor.action_log_prob(nxt)
+    lp = lp_next.reshape(-1, 1)
+    q_next = torch.cat(model.critic(nxt, a_next), dim=1)          # Q_i(s_{t+1}, ã_{t+1})
+    denominator = q_next - 0.1 * lp
+    ratio = (0.2 * lp) / (denominator + EPS)
+    improve = torch.cat(model.critic(obs, a_next), dim=1).min(dim=1).values
+    g_ratio = _flat_grad(ratio.mean(), params)
+    g_improve = _flat_grad(-improve.mean(), params)
+    g_lp = _flat_grad(lp.mean(), params)
+    with torch.no_grad():
+        q_sa = torch.cat(model.critic(obs, data.actions), dim=1)
+    lp, q_next, denominator = lp.detach(), q_next.detach(), denominator.detach()
+    return {"entropy": float(-lp.mean()), "q_next_mean": float(q_next.mean()),
+            "q_sa_mean": float(q_sa.mean()),
+            "share_q_next_negative": float((q_next < 0).float().mean()),
+            "share_denominator_negative": float((denominator < 0).float().mean()),
+            "norm_ratio": float(g_ratio.norm()), "norm_improve": float(g_improve.norm()),
+            "cos_ratio_log_pi": _cosine(g_ratio, g_lp)}
+
+
+PROBES: dict[str, Any] = {"gradients": gradient_terms, "walker_gen_probe": gen_terms}
+
+
+def run_probed(arm: str, seeds: list[int], episodes: int) -> dict[str, Any]:
+    """Train EvolvedSAC with the arm's loss on one seed and log its probe (:data:`PROBES`)
+    every ``GRADIENT_EVERY`` steps after learning starts."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.monitor import Monitor
 
     from metapg_gp.envs.registry import get_env
     from metapg_gp.train.sb3 import EvolvedSAC
+    from metapg_gp.zoo import walker_gen
 
     spec = get_env("walker")
     hp = spec.hyperparams
+    probe = PROBES[arm]
+    loss = (_walker_variant(stop_target=True, min_q=False) if arm == "gradients"
+            else walker_gen())
     log: list[dict[str, float]] = []
 
     class Probe(BaseCallback):
         def _on_step(self) -> bool:
             n = self.model.num_timesteps
             if n > hp.learning_starts and n % GRADIENT_EVERY == 0:
-                log.append({"step": n, **gradient_terms(self.model)})
+                log.append({"step": n, **probe(self.model)})
             return True
 
     env = Monitor(spec.make(seed=seeds[0]))
-    model = EvolvedSAC("MlpPolicy", env, loss=_walker_variant(stop_target=True, min_q=False),
+    model = EvolvedSAC("MlpPolicy", env, loss=loss,
                        reward_scale=hp.reward_scale, buffer_size=hp.buffer_size,
                        learning_starts=hp.learning_starts, batch_size=hp.batch_size,
                        tau=hp.tau, learning_rate=hp.learning_rate, gamma=hp.gamma,
                        seed=seeds[0], policy_kwargs={"net_arch": list(hp.hidden)})
-    start = time.monotonic()
+    start, cpu0 = time.monotonic(), _cpu_s()
     model.learn(episodes * spec.episode_length, callback=Probe())
-    return {"arm": "gradients", "seeds": seeds[:1], "episodes": episodes,
+    return {"arm": arm, "seeds": seeds[:1], "episodes": episodes,
             "train_returns": [list(map(float, env.get_episode_rewards()))],
-            "gradient_terms": log, "wall_s": time.monotonic() - start}
+            "gradient_terms": log, "wall_s": time.monotonic() - start,
+            "cpu_s": _cpu_s() - cpu0}
 
 
 def _cpu_s() -> float:
@@ -212,20 +267,25 @@ def plot(out: Path) -> Path:
         if res.get("gradient_terms"):
             rows = res["gradient_terms"]
             steps = [r["step"] for r in rows]
-            grads.plot(steps, [r["norm_now"] for r in rows], label="|g_now|")
-            grads.plot(steps, [r["norm_next"] for r in rows], label="|g_next|")
-            grads.plot(steps, [r["cosine"] for r in rows], label="cos(g_now, g_next)")
+            series = (("norm_now", "|g_now|"), ("norm_next", "|g_next|"),
+                      ("cosine", "cos(g_now, g_next)"),
+                      ("share_q_next_negative", "walker_gen: share Q_i(s', ã') < 0"),
+                      ("cos_ratio_log_pi", "walker_gen: cos(g_ratio, grad log pi)"))
+            for key, label in series:
+                if key in rows[0]:
+                    grads.plot(steps, [r[key] for r in rows], label=label)
         returns = [r for r in res.get("train_returns", []) if r]
         if not returns:
             continue
         n = min(map(len, returns))
         mean = np.mean([r[:n] for r in returns], axis=0)
-        name = "walker_perf_sg on EvolvedSAC" if res["arm"] == "gradients" else res["arm"]
+        name = {"gradients": "walker_perf_sg on EvolvedSAC",
+                "walker_gen_probe": "walker_gen on EvolvedSAC"}.get(res["arm"], res["arm"])
         curves.plot(np.arange(1, n + 1), mean, label=f"{name} ({len(returns)} seeds)")
     curves.set(xlabel="training episode (1,000 steps)", ylabel="episode return (mean over seeds)",
                title="RWRL Walker, training config")
     curves.legend(fontsize=7)
-    grads.set(xlabel="environment step", title="printed policy loss: its two gradient terms")
+    grads.set(xlabel="environment step", title="probed policy-loss terms")
     grads.axhline(0.0, color="0.7", lw=0.8)
     grads.legend(fontsize=7)
     return save_figure(fig, out / "walker-diagnosis.png")
@@ -243,8 +303,9 @@ def table(out: Path) -> Path:
         res = json.loads(path.read_text())
         last = ", ".join(f"{np.mean(r[-5:]):.0f}" for r in res.get("train_returns", []) if r)
         final = res.get("final_eval_returns")
-        if final is None:  # the gradients arm: training curve only
-            lines.append(f"| {res['arm']} (walker_perf_sg on EvolvedSAC) | "
+        if final is None:  # a probed arm: training curve only
+            engine = "walker_perf_sg" if res["arm"] == "gradients" else "walker_gen"
+            lines.append(f"| {res['arm']} ({engine} on EvolvedSAC) | "
                          f"{', '.join(map(str, res['seeds']))} | - | - | {last} | - |")
             continue
         per_seed = [float(np.mean(r)) / 1000.0 for r in final]
@@ -269,13 +330,11 @@ def main(argv: list[str] | None = None) -> int:
         if path.exists():
             print(f"{arm}: done already ({path})", flush=True)
             continue
-        if arm == "gradients":
-            res = run_gradients(list(a.seeds), a.episodes)
+        if arm in PROBES:
+            res = run_probed(arm, list(a.seeds), a.episodes)
             path.write_text(json.dumps(res, indent=1))
             for row in res["gradient_terms"]:
-                print(f"gradients step {row['step']}: |g_now| {row['norm_now']:.3g} |g_next| "
-                      f"{row['norm_next']:.3g} cosine {row['cosine']:.3f} kept "
-                      f"{row['kept']:.3f}", flush=True)
+                print(f"{arm} " + " ".join(f"{k} {v:.4g}" for k, v in row.items()), flush=True)
             continue
         res = run_arm(arm, list(a.seeds), a.episodes, a.eval_episodes)
         path.write_text(json.dumps(res, indent=1))
