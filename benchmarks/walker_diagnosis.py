@@ -38,6 +38,12 @@ run resumes arm by arm.
   gamma min_i Q_targ_i(s_{t+1}, ã_{t+1})`` (gamma with the done mask, as the graph's input):
   their norms, their cosine and ``|g_now + g_next| / |g_now|``, the fraction of the policy
   signal the printed loss keeps.
+- ``walker_gen_now``: ``walker_gen`` with its policy's improvement term at the action drawn
+  for ``s_t``, ``-min_i Q_i(s_t, ã_t)``, for the printed ``-min_i Q_i(s_t, ã_{t+1})`` (an
+  ablation: is the mismatched action what stops it?).
+- ``walker_gen_target``: ``walker_gen`` with its critic bootstrapping from the target critics,
+  ``Q_targ_i(s_{t+1}, ã_{t+1})`` (a constant of the update), for the online ``Q_i`` (an
+  ablation: is the missing target network what stops it?).
 - ``walker_gen_probe``: EvolvedSAC trained with ``walker_gen`` as printed (one seed); every
   5,000 steps, on 1,024 replay transitions, what its policy loss's entropy-like term
   ``0.2 log pi / (Q_i(s_{t+1}, ã_{t+1}) - 0.1 log pi)`` does: its derivative in ``log pi``
@@ -64,7 +70,8 @@ import numpy as np
 from benchmarks.settings import command, parse_settings
 
 Arm = Literal["sb3-sac", "sb3-sac-rs1", "sac", "walker_perf", "walker_perf_sb3", "walker_perf_sg",
-              "walker_perf_sg_min", "walker_gen", "walker_gen_sg", "gradients", "walker_gen_probe"]
+              "walker_perf_sg_min", "walker_gen", "walker_gen_sg", "walker_gen_now",
+              "walker_gen_target", "gradients", "walker_gen_probe"]
 ARMS: tuple[Arm, ...] = get_args(Arm)
 GRADIENT_EVERY = 5000
 GRADIENT_BATCH = 1024
@@ -87,6 +94,21 @@ def _walker_variant(stop_target: bool, min_q: bool) -> Any:
         q_pi = b.op("min_last", q_pi)
     pol = b.op("sub", b.op("stop_gradient", y) if stop_target else y, q_pi)
     return b.build(pol, b.op("sqdiff", y, qsa), name="walker_perf_variant")
+
+
+def _walker_gen_variant(improve_now: bool, target_net: bool) -> Any:
+    """The paper's Walker generalizer with one of the two parts this diagnosis ablates."""
+    from metapg_gp.zoo import GraphBuilder, LossTerms
+
+    b = GraphBuilder()
+    t = LossTerms(b)
+    lp01 = b.op("scale_0p1", t.lpn)
+    qn = t.q("critic", b.s_next, t.an)
+    ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
+    pol = b.op("sub", ratio, t.minq("critic", b.s, t.at if improve_now else t.an))
+    boot = t.q("target_critic", b.s_next, t.an) if target_net else qn
+    y = t.target(b.op("sub", boot, lp01))
+    return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_gen_variant")
 
 
 def _flat_grad(value: Any, params: list[Any]) -> Any:
@@ -218,6 +240,9 @@ def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> di
     else:
         graph: Any = (arm if arm in ("sac", "walker_perf", "walker_gen")
                       else walker_gen(constant_bootstrap=True) if arm == "walker_gen_sg"
+                      else _walker_gen_variant(improve_now=arm == "walker_gen_now",
+                                               target_net=arm == "walker_gen_target")
+                      if arm.startswith("walker_gen_")
                       else _walker_variant(stop_target=True, min_q=arm.endswith("_min")))
         run = train_lockstep(graph, lambda s: spec.make(seed=s), seeds, hp, total_steps=total)
     train_wall = time.monotonic() - start
