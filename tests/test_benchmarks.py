@@ -41,6 +41,15 @@ def test_bench_evaluate_prints_both_times_and_ratio() -> None:
     assert "command: python benchmarks/bench_evaluate.py" in out.output
 
 
+def test_bench_nsga_prints_both_selections_and_the_ratio() -> None:
+    out = runner.invoke(app, ["bench", "nsga", "--populations", "8", "30", "--repeats", "1"])
+    assert out.exit_code == 0, out.output
+    for mu in (8, 30):
+        assert re.search(rf"^\s+{mu}\s+{2 * mu}\s+\d+\.\d+\s+\d+\.\d+\s+\d+\.\dx$",
+                         out.output, re.M), mu
+    assert "command: python benchmarks/bench_nsga.py --populations 8 30" in out.output
+
+
 @pytest.mark.slow
 def test_bench_alternatives_prints_each_comparison() -> None:
     # torch.compile's part is left out here: it compiles C++ for ~10 s and is not behaviour

@@ -10,6 +10,8 @@ from collections.abc import Sequence
 import pytest
 from deap import base, benchmarks, creator, tools
 from deap.benchmarks.tools import hypervolume
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from metapg_gp.genome.graph import LossGraph, Node
 from metapg_gp.reports.exports import export_run
@@ -26,6 +28,8 @@ from metapg_gp.search.nsga import (
     deap_classes,
     objective_values,
     rank_and_select,
+    sel_nsga2,
+    sort_nondominated,
     with_instability,
 )
 from metapg_gp.search.phases import merge, meta_test, validate
@@ -81,6 +85,41 @@ def test_zdt1_hypervolume_with_our_selection() -> None:
     result = loop.run(pop, generations=ngen)
     final = rank_and_select(result.population + result.offspring, mu)
     assert hypervolume(final, [11.0, 11.0]) > 116
+
+
+@st.composite
+def _fitness_lists(draw: st.DrawFn) -> tuple[list, int]:
+    """Individuals with 1-3 weighted objectives on a coarse grid (so that equal values and
+    ties in crowding are common), and a k from 0 to past their number."""
+    weights = draw(st.lists(st.sampled_from([-1.0, 1.0]), min_size=1, max_size=3))
+    grid = draw(st.sampled_from([1, 3, 30]))
+    values = draw(st.lists(st.tuples(*[st.integers(0, grid)] * len(weights)), max_size=40))
+    ind_cls = deap_classes(weights, base_class=list)
+    inds = []
+    for i, v in enumerate(values):
+        ind = ind_cls([i])
+        ind.fitness.values = tuple(map(float, v))
+        inds.append(ind)
+    return inds, draw(st.integers(0, len(inds) + 2))
+
+
+@settings(max_examples=300, deadline=None)
+@given(_fitness_lists(), st.booleans())
+def test_sort_and_select_return_what_deap_returns(case: tuple[list, int], first: bool) -> None:
+    """The array sort and selection against DEAP's: the same individuals, the same order,
+    the same crowding distances (so a run draws as it did with DEAP's own)."""
+    inds, k = case
+
+    def ids(fronts: list) -> list:
+        return [[id(x) for x in f] for f in fronts]
+
+    assert ids(sort_nondominated(inds, k, first)) == ids(tools.sortNondominated(inds, k, first))
+    theirs = [(id(x), x.fitness.crowding_dist) for x in tools.selNSGA2(inds, k)]
+    assert [(id(x), x.fitness.crowding_dist) for x in sel_nsga2(inds, k)] == theirs
+    kept = rank_and_select(inds, k)
+    assert [id(x) for x in kept] == [i for i, _ in theirs]
+    for rank, front in enumerate(tools.sortNondominated(kept, len(kept))):
+        assert all(x.fitness.rank == rank for x in front)
 
 
 def test_binary_tournament_any_size_and_deterministic() -> None:

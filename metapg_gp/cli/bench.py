@@ -29,6 +29,8 @@ BENCHMARKS: tuple[tuple[str, str, str], ...] = (
      "evolution (args go to the script)."),
     ("gp", "bench_gp",
      "Symbolic regression: MetaPG's DAG search vs DEAP's tree GP (args go to the script)."),
+    ("nsga", "bench_nsga",
+     "NSGA-II selection: the library's array sort vs DEAP's (args go to the script)."),
     ("spread", "bench_spread",
      "Float-level spread of a quick score over seed sets and threads (args go to the "
      "script)."),

@@ -40,6 +40,7 @@ from metapg_gp.errors import ConfigError
 from metapg_gp.registry import Registry
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.keys import key_fingerprint
+from metapg_gp.search.nsga import sel_nsga2, sort_nondominated
 from metapg_gp.search.tasks import EvalSpec
 
 RUNG_LABEL = "rung"
@@ -277,7 +278,7 @@ def stratified_rank(individuals: Sequence[Any], rung: Callable[[Any], int]) -> N
     """
     offset = 0
     for stratum in _strata(individuals, rung):
-        fronts = tools.sortNondominated(stratum, len(stratum))
+        fronts = sort_nondominated(stratum, len(stratum))
         for i, front in enumerate(fronts):
             tools.emo.assignCrowdingDist(front)
             for ind in front:
@@ -287,7 +288,7 @@ def stratified_rank(individuals: Sequence[Any], rung: Callable[[Any], int]) -> N
 
 def stratified_select(pool: Sequence[Any], k: int, rung: Callable[[Any], int]) -> list[Any]:
     """Environmental selection without comparing rungs: keep whole rungs, the highest
-    first, while they fit in ``k``; the rung that does not fit is cut by ``tools.selNSGA2``
+    first, while they fit in ``k``; the rung that does not fit is cut by ``selNSGA2``
     among its own members (ranks set by :func:`stratified_rank`).
 
     Args:
@@ -300,7 +301,7 @@ def stratified_select(pool: Sequence[Any], k: int, rung: Callable[[Any], int]) -
         room = k - len(chosen)
         if room <= 0:
             break
-        chosen += stratum if len(stratum) <= room else tools.selNSGA2(stratum, room)
+        chosen += stratum if len(stratum) <= room else sel_nsga2(stratum, room)
     stratified_rank(chosen, rung)
     return chosen
 

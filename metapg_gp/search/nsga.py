@@ -4,6 +4,14 @@
 crowding distance) followed by mutation only (App. B, "Mutation"). Fitness values are always
 finite: a failed evaluation gets :func:`metapg_gp.scoring.records.failure_score` on every
 maximized objective, so non-finite numbers never reach ``selNSGA2``.
+
+:func:`sort_nondominated` and :func:`sel_nsga2` return exactly what DEAP's
+``tools.sortNondominated`` and ``tools.selNSGA2`` return, the same individuals in the same
+order (so a run's draws do not change), with the dominance relation computed as one numpy
+array instead of ``Fitness.dominates`` called pair by pair: DEAP's sort is O(M N^2) Python
+calls, ~30 % of a symbolic-regression run's CPU at population 100 and seconds per selection at
+the paper's population of 1,000 (``benchmarks/bench_nsga.py``). The crowding distance is
+DEAP's ``assignCrowdingDist``.
 """
 
 from __future__ import annotations
@@ -11,8 +19,11 @@ from __future__ import annotations
 import random
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from itertools import chain
+from operator import attrgetter
 from typing import Any
 
+import numpy as np
 from deap import base, creator, tools
 
 from metapg_gp.genome.graph import LossGraph
@@ -114,25 +125,99 @@ def deap_classes(weights: Sequence[float], base_class: type = LossGraph) -> type
 
 
 # ---------------------------------------------------------------------------- NSGA-II parts
+def sort_nondominated(individuals: Sequence[Any], k: int,
+                      first_front_only: bool = False) -> list[list[Any]]:
+    """DEAP's ``tools.sortNondominated`` (Deb et al. 2002), the same fronts in the same order.
+
+    Individuals with equal ``wvalues`` are one point (in input order within it), as DEAP groups
+    them by ``Fitness`` equality. ``a`` dominates ``b`` when it is worse on no weighted value
+    and better on one (``Fitness.dominates``, so a NaN compares as neither). DEAP's order:
+    the first front in the points' first-appearance order; a later front in the order its
+    points lose their last dominator while the front before it is walked, i.e. by the position
+    of that dominator in the front before, then by first appearance.
+
+    Args:
+        individuals: With valid fitness.
+        k: Sort fronts until at least ``min(k, len(individuals))`` individuals are in one.
+        first_front_only: Only the first front.
+    """
+    if k == 0:
+        return []
+    groups: dict[tuple[float, ...], list[Any]] = {}
+    for ind in individuals:
+        groups.setdefault(tuple(ind.fitness.wvalues), []).append(ind)
+    members = list(groups.values())
+    if not members:
+        return [[]]
+    w = np.array(list(groups), dtype=float)
+    worse = np.zeros((len(w), len(w)), dtype=bool)    # worse[i, j]: i < j on some value
+    better = np.zeros_like(worse)
+    for col in w.T:
+        worse |= col[:, None] < col[None, :]
+        better |= col[:, None] > col[None, :]
+    dominates = better & ~worse
+    dominators = dominates.sum(axis=0)
+    front = np.flatnonzero(dominators == 0)
+    fronts = [front]
+    if not first_front_only:
+        sizes = np.array([len(m) for m in members])
+        placed, wanted = int(sizes[front].sum()), min(len(individuals), k)
+        while placed < wanted:
+            beaten = dominates[front]                       # rows: the front, in its order
+            dominators = dominators - beaten.sum(axis=0)
+            nxt = np.flatnonzero(beaten.any(axis=0) & (dominators == 0))
+            last = len(front) - 1 - np.argmax(beaten[::-1, nxt], axis=0)
+            front = nxt[np.lexsort((nxt, last))]
+            fronts.append(front)
+            placed += int(sizes[front].sum())
+    return [[ind for i in f for ind in members[i]] for f in fronts]
+
+
+def sel_nsga2(individuals: Sequence[Any], k: int) -> list[Any]:
+    """DEAP's ``tools.selNSGA2``: whole fronts of :func:`sort_nondominated` while they fit,
+    the last one cut by DEAP's crowding distance (larger first, stable); the same individuals
+    in the same order, each front's ``fitness.crowding_dist`` set.
+
+    Args:
+        individuals: With valid fitness.
+        k: How many to keep.
+    """
+    return _select(sort_nondominated(individuals, k), k)
+
+
+def _select(fronts: list[list[Any]], k: int) -> list[Any]:
+    for front in fronts:
+        tools.emo.assignCrowdingDist(front)
+    chosen = list(chain(*fronts[:-1]))
+    if k > len(chosen):
+        last = sorted(fronts[-1], key=attrgetter("fitness.crowding_dist"), reverse=True)
+        chosen.extend(last[:k - len(chosen)])
+    return chosen
+
+
 def assign_rank_crowding(individuals: Sequence[Any]) -> None:
     """Set ``fitness.rank`` (front index) and ``fitness.crowding_dist`` (Deb et al. 2002)."""
-    for rank, front in enumerate(tools.sortNondominated(individuals, len(individuals))):
+    for rank, front in enumerate(sort_nondominated(individuals, len(individuals))):
         tools.emo.assignCrowdingDist(front)
         for ind in front:
             ind.fitness.rank = rank
 
 
 def rank_and_select(individuals: Sequence[Any], k: int) -> list[Any]:
-    """RankAndSelect (Alg. 1): ``tools.selNSGA2``, then the ranks the tournament needs.
+    """RankAndSelect (Alg. 1): ``tools.selNSGA2`` (:func:`sel_nsga2`), and each kept
+    individual's ``fitness.rank``, the index of its front in R, which the tournament needs
+    (a kept individual's rank in R equals its rank among the kept: every individual of a
+    front after the first is dominated by one of the front before, which is kept whole).
 
     Args:
         individuals: R = P ∪ Q with valid fitness.
         k: How many to keep (the population size; App. B steps 1-3).
     """
-    chosen = tools.selNSGA2(list(individuals), k)
-    for rank, front in enumerate(tools.sortNondominated(chosen, len(chosen))):
-        for ind in front:  # a kept individual's rank in R equals its rank among the chosen
-            ind.fitness.rank = rank
+    fronts = sort_nondominated(list(individuals), k)
+    chosen = _select(fronts, k)
+    rank = {id(ind): r for r, front in enumerate(fronts) for ind in front}
+    for ind in chosen:
+        ind.fitness.rank = rank[id(ind)]
     return chosen
 
 
