@@ -4,7 +4,8 @@ Run: ``python benchmarks/bench_proxy.py`` or ``metapg bench proxy`` (``--out DIR
 table and a scatter plot; cells live in a run store, ``--run-dir``, so a killed run resumes).
 
 # what is measured
-The nine zoo losses and ``mutants`` random App. B mutants of the padded SAC warm start
+The 11 losses of :data:`PROXY_LOSSES` (the warm start, the paper's eight published losses and
+our two Brax readings) and ``mutants`` random App. B mutants of the padded SAC warm start
 (distinct valid fingerprints, neutral mutants skipped; seeded) on Pendulum, each evaluated on
 the same ``seeds`` seeds under the ``quick`` budget and under the ``paper`` budget (the env's
 paper protocol unless ``--protocol`` names another, e.g. a cheaper one), no hurdle. Printed:
@@ -43,7 +44,7 @@ class Args:
     seeds: int = 3
     """seeds per cell (the same seeds under both budgets)"""
     mutants: int = 20
-    """random mutants of the padded SAC warm start, beside the nine zoo losses"""
+    """random mutants of the padded SAC warm start, beside the 11 zoo losses"""
     seed: int = 0
     """seed of the mutants"""
     protocol: str = ""
@@ -70,14 +71,22 @@ class Args:
     """bootstrap resamples of the losses for rho's interval"""
 
 
+PROXY_LOSSES = ("sac", "cartpole_perf", "cartpole_gen", "walker_perf", "walker_gen",
+                "pendulum_perf", "pendulum_gen", "ant_perf", "humanoid_perf", "ant_perf_at",
+                "humanoid_perf_at")
+"""The zoo losses of the proxy cell (the zoo as it was when the cell ran; a reading added to
+the zoo later is not one of them, so the committed store answers the command)."""
+
+
 def losses(args: Args) -> list[tuple[str, Any]]:
-    """The zoo and ``args.mutants`` distinct valid mutants of the padded warm start."""
+    """The :data:`PROXY_LOSSES` and ``args.mutants`` distinct valid mutants of the padded warm
+    start."""
     from metapg_gp.genome.fingerprint import fingerprint
     from metapg_gp.genome.mutation import mutate
     from metapg_gp.genome.sampling import pad
     from metapg_gp.zoo import ZOO, sac
 
-    out = [(name, ZOO[name]()) for name in ZOO]
+    out = [(name, ZOO[name]()) for name in PROXY_LOSSES]
     seen = {fingerprint(g).digest for _, g in out}
     rng = random.Random(args.seed)
     warm = sac()

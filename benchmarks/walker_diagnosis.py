@@ -96,21 +96,6 @@ def _walker_variant(stop_target: bool, min_q: bool) -> Any:
     return b.build(pol, b.op("sqdiff", y, qsa), name="walker_perf_variant")
 
 
-def _walker_gen_variant(improve_now: bool, target_net: bool) -> Any:
-    """The paper's Walker generalizer with one of the two parts this diagnosis ablates."""
-    from metapg_gp.zoo import GraphBuilder, LossTerms
-
-    b = GraphBuilder()
-    t = LossTerms(b)
-    lp01 = b.op("scale_0p1", t.lpn)
-    qn = t.q("critic", b.s_next, t.an)
-    ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
-    pol = b.op("sub", ratio, t.minq("critic", b.s, t.at if improve_now else t.an))
-    boot = t.q("target_critic", b.s_next, t.an) if target_net else qn
-    y = t.target(b.op("sub", boot, lp01))
-    return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_gen_variant")
-
-
 def _flat_grad(value: Any, params: list[Any]) -> Any:
     import torch
 
@@ -239,10 +224,9 @@ def run_arm(arm: str, seeds: list[int], episodes: int, eval_episodes: int) -> di
         run = train_sb3("evolved-sac", spec, seeds, episodes, hp, graph="walker_perf")
     else:
         graph: Any = (arm if arm in ("sac", "walker_perf", "walker_gen")
-                      else walker_gen(constant_bootstrap=True) if arm == "walker_gen_sg"
-                      else _walker_gen_variant(improve_now=arm == "walker_gen_now",
-                                               target_net=arm == "walker_gen_target")
-                      if arm.startswith("walker_gen_")
+                      else walker_gen(bootstrap="constant") if arm == "walker_gen_sg"
+                      else walker_gen(improve="now") if arm == "walker_gen_now"
+                      else walker_gen(bootstrap="target") if arm == "walker_gen_target"
                       else _walker_variant(stop_target=True, min_q=arm.endswith("_min")))
         run = train_lockstep(graph, lambda s: spec.make(seed=s), seeds, hp, total_steps=total)
     train_wall = time.monotonic() - start
@@ -319,9 +303,12 @@ def plot(out: Path) -> Path:
 def table(out: Path) -> Path:
     """``<out>/walker-diagnosis.md``: each arm's final deterministic return on the training
     config (normalized as f_perf: return / 1,000) per seed, its last training episodes, cost."""
-    arms = " ".join(sorted(json.loads(p.read_text())["arm"] for p in out.glob("*.json")))
+    runs = [json.loads(p.read_text()) for p in sorted(out.glob("*.json"))]
+    arms = " ".join(r["arm"] for r in runs)
+    seeds = " ".join(map(str, sorted({s for r in runs for s in r["seeds"]})))
     lines = [f"Arms trained by `python benchmarks/walker_diagnosis.py --arms {arms} --episodes "
-             f"50 --seeds 0 1 --out {out}`; this table by the same command with `--plot`.", "",
+             f"50 --seeds {seeds} --out {out}`; this table by the same command with `--plot`.",
+             "",
              "| arm | seeds | f_perf of the final policy, per seed | mean | training return, "
              "last 5 episodes (per seed) | CPU-s |", "|---|---|---|---|---|---|"]
     for path in sorted(out.glob("*.json")):

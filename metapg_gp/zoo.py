@@ -10,6 +10,9 @@ subexpressions are one node, so a sampled action used by both losses shares its 
 - ``ant_perf_at`` / ``humanoid_perf_at``: our reading of those two, not the printed equations
   (the policy loss's critic term at ã_t; the printed buffer action a_t leaves the actor no
   gradient path from reward).
+- ``walker_gen_targ``: our reading of the Walker generalizer, not the printed equation (the
+  critic bootstraps from the target critic; the printed online-critic bootstrap does not learn
+  here, ``docs/results/walker/README.md``).
 
 Notation: ``Q(s, a)`` is the stack of critics ``[B, K]`` (a loss of that shape is one loss per
 critic, the paper's L_Qi); ``min_i`` is ``min_last``. The paper writes the Cartpole performer's
@@ -20,6 +23,7 @@ policy term as ``log(min(pi(ã_{t+1}|s_{t+1}), gamma))``; pi is the density, enc
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Literal
 
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph, Node
 from metapg_gp.genome.hashcons import HashCons
@@ -125,24 +129,36 @@ def walker_perf() -> LossGraph:
     return b.build(pol, b.op("sqdiff", y, t.qsa), name="walker_perf")
 
 
-def walker_gen(*, constant_bootstrap: bool = False) -> LossGraph:
-    """RWRL Walker best generalizer (App. E.1).
+Bootstrap = Literal["online", "constant", "target"]
+Improve = Literal["next", "now"]
+
+
+def walker_gen(*, bootstrap: Bootstrap = "online", improve: Improve = "next") -> LossGraph:
+    """RWRL Walker best generalizer (App. E.1), and the readings the Walker diagnosis measures
+    (``benchmarks/walker_diagnosis.py``, ``docs/results/walker/README.md``).
 
     Args:
-        constant_bootstrap: Put the critic target's bootstrapped value, which reads the
-            *online* critic, behind a stop-gradient (a reading the Walker diagnosis measures,
-            ``benchmarks/walker_diagnosis.py``); False: the printed equation, the zoo's loss.
+        bootstrap: The critic target's bootstrapped value ``Q_i(s_{t+1}, ã_{t+1})``:
+            ``online``, the printed equation (the online critic, whose value carries gradient
+            into the critic); ``constant``, the same behind a stop-gradient
+            (``walker_gen_sg``); ``target``, the target critic ``Q_targ_i`` (``walker_gen_targ``,
+            our reading, NOT the printed equation: the printed online bootstrap, with or
+            without its gradient, does not learn here; the target critic's does).
+        improve: The action of the policy loss's improvement term ``-min_i Q_i(s_t, ·)``:
+            ``next``, the printed ã_{t+1}; ``now``, ã_t (an ablation, not a reading).
     """
     b = GraphBuilder()
     t = LossTerms(b)
     lp01 = b.op("scale_0p1", t.lpn)
     qn = t.q("critic", b.s_next, t.an)
     ratio = b.op("div", b.op("scale_2", lp01), b.op("sub", qn, lp01))
-    pol = b.op("sub", ratio, t.minq("critic", b.s, t.an))
-    boot = b.op("sub", qn, lp01)
-    y = t.target(b.op("stop_gradient", boot) if constant_bootstrap else boot)
-    name = "walker_gen_sg" if constant_bootstrap else "walker_gen"
-    return b.build(pol, b.op("sqdiff", y, t.qsa), name=name)
+    pol = b.op("sub", ratio, t.minq("critic", b.s, t.an if improve == "next" else t.at))
+    value = t.q("target_critic", b.s_next, t.an) if bootstrap == "target" else qn
+    boot = b.op("sub", value, lp01)
+    y = t.target(b.op("stop_gradient", boot) if bootstrap == "constant" else boot)
+    name = {"online": "walker_gen", "constant": "walker_gen_sg", "target": "walker_gen_targ"}
+    return b.build(pol, b.op("sqdiff", y, t.qsa),
+                   name=name[bootstrap] + ("" if improve == "next" else "_now"))
 
 
 def pendulum_perf() -> LossGraph:
@@ -229,6 +245,7 @@ ZOO: dict[str, Callable[[], LossGraph]] = {
     "humanoid_perf": humanoid_perf,
     "ant_perf_at": ant_perf_at,
     "humanoid_perf_at": humanoid_perf_at,
+    "walker_gen_targ": lambda: walker_gen(bootstrap="target"),
 }
 
 DESCRIPTIONS: dict[str, str] = {
@@ -245,6 +262,8 @@ DESCRIPTIONS: dict[str, str] = {
                    "loss (not the printed equation)",
     "humanoid_perf_at": "Brax Humanoid best performer, our reading: min_i Q_i(s_t, ã_t) in "
                         "the policy loss (not the printed equation)",
+    "walker_gen_targ": "RWRL Walker best generalizer, our reading: the critic bootstraps from "
+                       "Q_targ_i(s_{t+1}, ã_{t+1}) (not the printed equation)",
 }
 
 

@@ -44,6 +44,8 @@ PAPER: dict[str, tuple[sympy.Basic, sympy.Basic]] = {
 # Our readings, not the printed equations: the critic term of the policy loss at ã_t.
 PAPER["ant_perf_at"] = (lpn - MinI(Qf(s_t, at)), PAPER["ant_perf"][1])
 PAPER["humanoid_perf_at"] = (lpn - MinI(Qf(s_t, at)), PAPER["humanoid_perf"][1])
+# ... and the Walker generalizer's critic bootstrapping from the target critic.
+PAPER["walker_gen_targ"] = (PAPER["walker_gen"][0], _td(QTargf(s_next, an) - lpn / 10))
 
 
 def test_paper_equations_cover_the_zoo() -> None:
