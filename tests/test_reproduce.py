@@ -174,6 +174,14 @@ def test_verdict_reversed_and_paper_below() -> None:
     assert line["paper's direction"].startswith("below SAC") and line["verdict"] == "holds"
 
 
+def test_walker_rows_include_the_target_critic_reading_without_a_paper_value() -> None:
+    rows = {r.key: r for r in default_rows("walker")}
+    reading = rows["walker_gen_targ"]
+    assert reading.loss == "walker_gen_targ" and reading.selected_for is None
+    assert "not the printed equation" in reading.note
+    assert "walker_gen_targ" not in {r.key for r in default_rows("cartpole")}
+
+
 def test_an_interval_end_near_zero_keeps_its_sign() -> None:
     iv = stats.Interval(-0.0057, -0.0112, -0.00024, 4)
     assert rp._fmt_interval(iv, signed=True) == "-0.006 [-0.011, -0.0002]"

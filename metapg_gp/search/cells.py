@@ -102,6 +102,10 @@ def default_rows(env: str, tuning: Mapping[str, Mapping[str, Mapping[str, Any]]]
         rows = [WARM_START,
                 Row("perf", "Best performer", f"{env}_perf", selected_for="f_perf_adj"),
                 Row("gen", "Best generalizer", f"{env}_gen", selected_for="f_gen_adj")]
+        if env == "walker":
+            rows.append(Row("walker_gen_targ", "Best generalizer, target-critic bootstrap",
+                            "walker_gen_targ", note="our reading, not the printed equation: "
+                            "the critic bootstraps from Q_targ_i(s_{t+1}, ã_{t+1}) (no paper row)"))
     for loss, chosen in (tuning or {}).items():
         for key, label in (("hpt-perf", "ACME SAC HPT Perf"), ("hpt-gen", "ACME SAC HPT Gen")):
             if key not in chosen:
