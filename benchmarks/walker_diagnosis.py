@@ -295,8 +295,9 @@ def plot(out: Path) -> Path:
                title="RWRL Walker, training config")
     curves.legend(fontsize=7)
     grads.set(xlabel="environment step", title="probed policy-loss terms")
+    if grads.get_lines():  # a probed arm's series
+        grads.legend(fontsize=7)
     grads.axhline(0.0, color="0.7", lw=0.8)
-    grads.legend(fontsize=7)
     return save_figure(fig, out / "walker-diagnosis.png")
 
 
