@@ -438,17 +438,20 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
                  "share: offspring answered by the cache")
     held = {m: [r["held_out"] for r in runs if r.get("held_out")] for m, runs in res.items()}
     if any(held.values()):
-        lines += ["", "held out: each run's final front re-scored on S_valid (metapg validate, "
-                      "same budget); hypervolume of the front on S_train and of the validated "
-                      "front on S_valid, mean [min, max] over "
+        lines += ["", "held out: each run's final front (after its last generation, which "
+                      "may end past the budget: evals, mean over repeats) re-scored on S_valid "
+                      "(metapg validate, same budget); hypervolume of the front on S_train and "
+                      "of the validated front on S_valid, mean [min, max] over "
                       "repeats; best f_perf_adj / f_gen_adj of a member, mean over repeats; "
                       "warm-start SAC on the same seeds",
-                  f"{'method':<14}{'S_train hv':>24}{'S_valid hv':>24}{'best perf':>11}"
-                  f"{'best gen':>10}{'SAC perf':>10}{'SAC gen':>9}"]
+                  f"{'method':<14}{'evals':>7}{'S_train hv':>24}{'S_valid hv':>24}"
+                  f"{'best perf':>11}{'best gen':>10}{'SAC perf':>10}{'SAC gen':>9}"]
         for method, runs in held.items():
             if not runs:
                 continue
             train = [r["log"][-1]["hypervolume"] for r in res[method]
+                     if r.get("held_out") and r["log"]]
+            evals = [sum(row["evals"] for row in r["log"]) for r in res[method]
                      if r.get("held_out") and r["log"]]
             hv = [r["hypervolume"] for r in runs]
             names = list(runs[0]["best"])
@@ -456,7 +459,8 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
             sac = [r["warm_start"] for r in runs if r["warm_start"]]
             sac_mean = [sum(w[n] for w in sac) / len(sac) if sac else float("nan")
                         for n in names]
-            lines.append(f"{method:<14}{_spread(train):>24}{_spread(hv):>24}"
+            lines.append(f"{method:<14}{sum(evals) / max(len(evals), 1):>7.1f}"
+                         f"{_spread(train):>24}{_spread(hv):>24}"
                          + "".join(f"{b:>11.3f}" for b in best[:1])
                          + "".join(f"{b:>10.3f}" for b in best[1:2])
                          + "".join(f"{b:>10.3f}" for b in sac_mean[:1])
