@@ -9,9 +9,8 @@ maximized objective, so non-finite numbers never reach ``selNSGA2``.
 ``tools.sortNondominated`` and ``tools.selNSGA2`` return, the same individuals in the same
 order (so a run's draws do not change), with the dominance relation computed as one numpy
 array instead of ``Fitness.dominates`` called pair by pair: DEAP's sort is O(M N^2) Python
-calls, ~30 % of a symbolic-regression run's CPU at population 100 and seconds per selection at
-the paper's population of 1,000 (``benchmarks/bench_nsga.py``). The crowding distance is
-DEAP's ``assignCrowdingDist``.
+calls, 1.6 s per selection at the paper's population of 1,000 (``benchmarks/bench_nsga.py``).
+The crowding distance is DEAP's ``assignCrowdingDist``.
 """
 
 from __future__ import annotations
@@ -214,11 +213,10 @@ def rank_and_select(individuals: Sequence[Any], k: int) -> list[Any]:
         k: How many to keep (the population size; App. B steps 1-3).
     """
     fronts = sort_nondominated(list(individuals), k)
-    chosen = _select(fronts, k)
-    rank = {id(ind): r for r, front in enumerate(fronts) for ind in front}
-    for ind in chosen:
-        ind.fitness.rank = rank[id(ind)]
-    return chosen
+    for rank, front in enumerate(fronts):
+        for ind in front:
+            ind.fitness.rank = rank
+    return _select(fronts, k)
 
 
 def binary_tournament(individuals: Sequence[Any], k: int, rng: random.Random) -> list[Any]:
