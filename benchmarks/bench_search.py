@@ -40,9 +40,11 @@ candidates per logbook row, i.e. per generation for the generational schedule.
   differences are of the size of seed noise), so each finished run's front is also re-scored
   on S_valid at the same budget (``metapg validate``, ``--held-out``; warm-start SAC beside
   it on the same seeds): the held-out hypervolume of the validated front is the figure that
-  cannot be won by fitting S_train's noise. ``--methods`` picks some;
-  ``--run-dir`` keeps every run's store, so a killed benchmark resumes (a finished run is read
-  back, a killed one continues after its last finished generation).
+  cannot be won by fitting S_train's noise. A generational run ends its last generation past
+  ``--evaluations``, so the front of each run's first ``--evaluations`` trainings is
+  re-scored too (``metapg validate --at``): the comparison at equal budgets. ``--methods``
+  picks some; ``--run-dir`` keeps every run's store, so a killed benchmark resumes (a
+  finished run is read back, a killed one continues after its last finished generation).
 """
 
 from __future__ import annotations
@@ -306,30 +308,44 @@ def bench_methods(args: Args) -> dict[str, Any]:
                 with ProcessBackend(args.workers) as backend:
                     res = method_run(cfg, classes[name], backend, store_dir)
                     if args.held_out:
-                        res = {**res, "held_out": held_out(store_dir, backend)}
+                        res = {**res, "held_out": held_out(store_dir, backend,
+                                                           args.evaluations)}
                 out[name].append(res)
     return out
 
 
-def held_out(store_dir: Path, backend: Any) -> dict[str, Any]:
-    """Meta-validation of a finished run's front (S_valid, the run's budget; cached in its
-    store, so a second call trains nothing): the validated front's hypervolume and best
-    scores, and warm-start SAC's scores on the same seeds."""
-    from metapg_gp.search.nsga import hypervolume, objective_values
+def held_out(store_dir: Path, backend: Any, budget: int) -> dict[str, Any]:
+    """Meta-validation of a finished run on S_valid at the run's budget (cached in its store,
+    so a second call trains nothing), twice: its final front (``final``; a generation may
+    end past ``budget``) and the front of its first ``budget`` trainings (``at_budget``:
+    every method at the same number of trainings). Each: the front's S_train hypervolume,
+    the validated front's hypervolume and best scores, warm-start SAC's on the same seeds."""
     from metapg_gp.search.phases import validate
+
+    final = _validated(store_dir, validate(store_dir, backend=backend), None)
+    at = _validated(store_dir, validate(store_dir, at=budget, backend=backend), budget)
+    return {"final": final, "at_budget": at}
+
+
+def _validated(store_dir: Path, entry: dict[str, Any], budget: int | None) -> dict[str, Any]:
+    """The summary of ``held_out`` for the validation ``entry`` just stored."""
+    from metapg_gp.search.nsga import hypervolume, objective_values
     from metapg_gp.search.results import RunView
     from metapg_gp.search.store import RunStore
 
-    entry = validate(store_dir, backend=backend)
     with RunStore.open(store_dir, readonly=True) as store:
         view = RunView(store)
         objectives = view.config.objectives
+        weights = [w for _, w in objectives]
+        spent = sum(r["evals"] for r in store.logbook())
+        trained = view.evo.front if budget is None else view.evo.front_at(budget)
         values = [objective_values(m.validation, objectives) for m in view.members
                   if m.validation is not None]
         ref = view.reference.validation if view.reference is not None else None
         return {"seeds": entry["seeds"], "validated": len(view.validated),
-                "front": len(values),
-                "hypervolume": hypervolume(values, [w for _, w in objectives]),
+                "evals": spent if budget is None else min(spent, budget),
+                "train_hypervolume": hypervolume([i.fitness.values for i in trained], weights),
+                "front": len(values), "hypervolume": hypervolume(values, weights),
                 "best": {n: max((v[i] for v in values), default=float("nan"))
                          for i, (n, _) in enumerate(objectives)},
                 "warm_start": ({n: ref.scores.get(n, float("nan")) for n, _ in objectives}
@@ -438,34 +454,32 @@ def format_part(name: str, res: dict[str, Any], args: Args) -> str:
                  "share: offspring answered by the cache")
     held = {m: [r["held_out"] for r in runs if r.get("held_out")] for m, runs in res.items()}
     if any(held.values()):
-        lines += ["", "held out: each run's final front (after its last generation, which "
-                      "may end past the budget: evals, mean over repeats) re-scored on S_valid "
-                      "(metapg validate, same budget); hypervolume of the front on S_train and "
-                      "of the validated front on S_valid, mean [min, max] over "
-                      "repeats; best f_perf_adj / f_gen_adj of a member, mean over repeats; "
-                      "warm-start SAC on the same seeds",
-                  f"{'method':<14}{'evals':>7}{'S_train hv':>24}{'S_valid hv':>24}"
+        lines += ["", "held out on S_valid (metapg validate, same budget), two fronts per run: "
+                      "its final front (after its last generation, which may end past the "
+                      f"budget) and its front at {args.evaluations} trainings (the first "
+                      f"{args.evaluations}: equal budgets; `metapg validate --at`); evals: "
+                      "trainings behind the front, mean over repeats; hypervolume of the front "
+                      "on S_train and of the validated front on S_valid, mean [min, max] over "
+                      "repeats; best f_perf_adj / f_gen_adj of a validated member, mean over "
+                      "repeats; warm-start SAC on the same seeds",
+                  f"{'method':<16}{'front':<7}{'evals':>7}{'S_train hv':>24}{'S_valid hv':>24}"
                   f"{'best perf':>11}{'best gen':>10}{'SAC perf':>10}{'SAC gen':>9}"]
         for method, runs in held.items():
-            if not runs:
-                continue
-            train = [r["log"][-1]["hypervolume"] for r in res[method]
-                     if r.get("held_out") and r["log"]]
-            evals = [sum(row["evals"] for row in r["log"]) for r in res[method]
-                     if r.get("held_out") and r["log"]]
-            hv = [r["hypervolume"] for r in runs]
-            names = list(runs[0]["best"])
-            best = [sum(r["best"][n] for r in runs) / len(runs) for n in names]
-            sac = [r["warm_start"] for r in runs if r["warm_start"]]
-            sac_mean = [sum(w[n] for w in sac) / len(sac) if sac else float("nan")
-                        for n in names]
-            lines.append(f"{method:<14}{sum(evals) / max(len(evals), 1):>7.1f}"
-                         f"{_spread(train):>24}{_spread(hv):>24}"
-                         + "".join(f"{b:>11.3f}" for b in best[:1])
-                         + "".join(f"{b:>10.3f}" for b in best[1:2])
-                         + "".join(f"{b:>10.3f}" for b in sac_mean[:1])
-                         + "".join(f"{b:>9.3f}" for b in sac_mean[1:2]))
+            for part, label in (("final", "final"), ("at_budget", "@" + str(args.evaluations))):
+                lines.append(f"{method:<16}{label:<7}" + _held_row([r[part] for r in runs]))
     return "\n".join(lines)
+
+
+def _held_row(runs: list[dict[str, Any]]) -> str:
+    """One row of the held-out table: means and spreads of ``_validated`` summaries."""
+    names = list(runs[0]["best"])
+    best = [sum(r["best"][n] for r in runs) / len(runs) for n in names]
+    sac = [r["warm_start"] for r in runs if r["warm_start"]]
+    sac_mean = [sum(w[n] for w in sac) / len(sac) if sac else float("nan") for n in names]
+    return (f"{sum(r['evals'] for r in runs) / len(runs):>7.1f}"
+            f"{_spread([r['train_hypervolume'] for r in runs]):>24}"
+            f"{_spread([r['hypervolume'] for r in runs]):>24}"
+            f"{best[0]:>11.3f}{best[1]:>10.3f}{sac_mean[0]:>10.3f}{sac_mean[1]:>9.3f}")
 
 
 def _spread(xs: list[float], digits: int = 4) -> str:

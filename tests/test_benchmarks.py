@@ -84,10 +84,13 @@ def test_bench_search_prints_every_part(tmp_path) -> None:
     assert (tmp_path / "search-methods.png").exists()
     assert (tmp_path / "search-schedules.png").exists()
     held = json.loads((tmp_path / "search-methods.json").read_text())
-    for runs in held.values():  # every run's front re-scored on S_valid, SAC beside it
-        out = runs[0]["held_out"]
-        assert out["seeds"] == [1000, 1001] and out["front"] >= 1
-        assert out["hypervolume"] >= 0 and set(out["warm_start"]) == {"f_perf_adj", "f_gen_adj"}
+    for runs in held.values():  # every run's two fronts re-scored on S_valid, SAC beside it
+        final, at = runs[0]["held_out"]["final"], runs[0]["held_out"]["at_budget"]
+        assert final["evals"] >= at["evals"] == 3  # the last generation ends past the budget
+        for out in (final, at):
+            assert out["seeds"] == [1000, 1001] and out["front"] >= 1
+            assert out["hypervolume"] >= 0 and out["train_hypervolume"] >= 0
+            assert set(out["warm_start"]) == {"f_perf_adj", "f_gen_adj"}
 
 
 def test_bench_proxy_prints_the_rank_correlations(tmp_path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import random
+import shutil
 from collections.abc import Sequence
 
 import pytest
@@ -13,6 +14,7 @@ from deap.benchmarks.tools import hypervolume
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph, Node
 from metapg_gp.reports.exports import export_run
 from metapg_gp.reports.plots import plot_run
@@ -275,6 +277,31 @@ def test_show_plot_and_phases(run_dir, tmp_path) -> None:
     with pytest.raises(ValueError, match="out of range"):
         meta_test(d, "cartpole", member="99")
     plot_run(d)  # with a meta-validation panel
+
+
+def test_front_at_a_budget(run_dir, tmp_path) -> None:
+    """The front of the first n trainings: the final front at the run's whole budget, a
+    non-dominated set of early trainings below it, and what ``validate --at`` validates."""
+    src, result = run_dir
+    d = tmp_path / "copy"
+    shutil.copytree(src, d)
+    with RunStore.open(d) as store:
+        evo = open_run(store)
+        total = sum(r["evals"] for r in store.logbook())
+        assert {i.key for i in evo.front_at(total)} == {i.key for i in result.front}
+        assert {i.key for i in evo.front_at(10 * total)} == {i.key for i in result.front}
+        trained = [e.key for e in store.evaluations("train") if e.source == "evaluated"]
+        early = evo.front_at(7)
+        assert early and {i.key for i in early} <= set(trained[:7])
+        first = tools.sortNondominated(early, len(early), first_front_only=True)[0]
+        assert len(first) == len(early)  # none dominates another
+        with pytest.raises(ConfigError, match="at least 1"):
+            evo.front_at(0)
+    entry = validate(d, seeds=2, at=7)
+    assert entry["selection"] == "front at 7 trainings"
+    assert set(entry["members"]) == {i.key for i in early}
+    with pytest.raises(ConfigError, match="one of"):
+        validate(d, seeds=2, at=7, top=3)
 
 
 def test_merge_repeats(run_dir, tmp_path) -> None:

@@ -234,6 +234,8 @@ def test_a_run_keeps_rungs_apart_and_tags_every_record() -> None:
     log = list(result.logbook)
     assert all(len(r["rung_evals"]) == 4 and sum(r["rung_evals"]) == r["evals"] for r in log)
     assert sum(r["rung_evals"][3] for r in log) == len(by_rung[3])
+    with pytest.raises(ConfigError, match="single-fidelity"):  # a budget's front mixes rungs
+        evo.front_at(10)
 
 
 def test_without_a_ladder_nothing_changes() -> None:

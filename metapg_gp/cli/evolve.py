@@ -167,6 +167,8 @@ def validate_cmd(
     seeds: int = typer.Option(None, "--seeds", help="Number of validation seeds (1000, ...)."),
     top: int = typer.Option(None, "--top", help="Validate the K best of the final population."),
     everyone: bool = typer.Option(False, "--all", help="Validate the final population and front."),
+    at: int = typer.Option(None, "--at", help="Validate the front of the first N trainings "
+                           "(compare runs at one budget)."),
     backend: str = typer.Option("process", "--backend", help=BACKEND_HELP),
     workers: int = typer.Option(None, "--workers", help=WORKERS_HELP),
     address: str = typer.Option(None, "--address", help=ADDRESS_HELP),
@@ -180,8 +182,9 @@ def validate_cmd(
     at_least(seeds, 1, "--seeds")
     at_least(top, 1, "--top")
     at_least(workers, 1, "--workers")
+    at_least(at, 1, "--at")
     with make_backend(backend, workers=workers, address=address) as be:
-        entry = validate(run_dir, seeds=seeds, top=top, everyone=everyone, backend=be)
+        entry = validate(run_dir, seeds=seeds, top=top, everyone=everyone, at=at, backend=be)
     export_run(run_dir)
     typer.echo(f"validated {len(entry['members'])} members ({entry['selection']}) "
                f"with seeds {entry['seeds']}")

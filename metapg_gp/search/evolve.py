@@ -20,6 +20,7 @@ from typing import Any
 
 from deap import tools
 
+from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult, finite_scores
 from metapg_gp.search.backends import Backend, SerialBackend
@@ -373,6 +374,30 @@ class Evolution:
         stored = None if digest is None else self.store.get_evaluation(
             self.evaluation.spec.key(digest))
         return None if stored is None else stored.record
+
+    def front_at(self, evaluations: int) -> list[Any]:
+        """The Pareto front of the run's first ``evaluations`` trainings (commit order;
+        cache hits and graphs rejected before training spend nothing): the front a run
+        stopped at exactly that budget would hold. A generational run ends its last
+        generation past ``max_evaluations``; this front compares methods at equal budgets.
+
+        Raises:
+            ConfigError: ``evaluations`` is below 1.
+        """
+        if evaluations < 1:
+            raise ConfigError(f"the budget must be at least 1 training, got {evaluations}")
+        front = tools.ParetoFront(similar=lambda a, b: a.key == b.key)
+        spec, spent = self.evaluation.spec, 0
+        for stored in self.store.evaluations("train"):
+            if spent == evaluations:
+                break
+            if stored.source != "evaluated" or spec.key(key_fingerprint(stored.key)) != stored.key:
+                continue  # rejected before training, or another spec's record
+            spent += 1
+            ind = self.individual(Member(graph_json=stored.graph_json, key=stored.key))
+            if self.usable(ind):
+                front.update([ind])
+        return list(front)
 
     def individual(self, member: Member) -> Any:
         """An individual of this run from a stored checkpoint member."""

@@ -31,6 +31,7 @@ from typing import Any
 
 from deap import tools
 
+from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult, Status, finite_scores
 from metapg_gp.search.cache import Outcome
@@ -87,6 +88,16 @@ class LadderEvolution(AsyncEvolution):
         self._fitness: Any = self.Individual.fitness  # type: ignore[attr-defined]  # creator
         self.logbook.header = [*LOG_COUNTS, *RUNG_COUNTS, *self.stats.fields]
         self.loop.select = functools.partial(stratified_select, rung=self.stratum)
+
+    def front_at(self, evaluations: int) -> list[Any]:
+        """Not defined for a ladder: its trainings are spent on several rungs and its front
+        is one rung's (the module docstring).
+
+        Raises:
+            ConfigError: Always.
+        """
+        raise ConfigError("a front at a budget needs a single-fidelity run; this run has a "
+                          "fidelity ladder, whose front is its highest rung's")
 
     # --------------------------------------------------------------------- rungs
     def stratum(self, ind: Any) -> int:

@@ -45,7 +45,8 @@ def _warm_start(config: EvolutionConfig) -> Any:
 
 
 def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None = None,
-             everyone: bool = False, backend: Backend | None = None) -> dict[str, Any]:
+             everyone: bool = False, at: int | None = None,
+             backend: Backend | None = None) -> dict[str, Any]:
     """Meta-validation (Sec. 4): re-evaluate front members with S_valid.
 
     Args:
@@ -53,6 +54,9 @@ def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None =
         seeds: Number of validation seeds (default: the configured S_valid).
         top: Re-evaluate the ``top`` best of the final population (NSGA-II order) instead.
         everyone: Re-evaluate the whole final population and the front (the paper's way).
+        at: Re-evaluate the front of the run's first ``at`` trainings instead
+            (:meth:`~metapg_gp.search.evolve.Evolution.front_at`: runs compared at one
+            budget).
         backend: Where evaluations run (default: serial).
 
     Returns:
@@ -67,7 +71,11 @@ def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None =
         if set(val_seeds) & set(config.train_seeds):
             raise ConfigError("validation seeds overlap the meta-training seeds")
         final = evo.final_population
-        if everyone:
+        if sum((everyone, top is not None, at is not None)) > 1:
+            raise ConfigError("choose one of --all, --top and --at")
+        if at is not None:
+            chosen, selection = evo.front_at(at), f"front at {at} trainings"
+        elif everyone:
             chosen, selection = list(evo.front) + final, "all"
         elif top is not None:
             if top < 1:
