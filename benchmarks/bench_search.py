@@ -23,28 +23,28 @@ candidates per logbook row, i.e. per generation for the generational schedule.
   for each of ``ray_populations``, after an untimed 20 s warm-up that starts Ray's worker
   processes. The driver (mutation, fingerprints, selection: ~10 ms per offspring) needs a
   free core: on a loaded machine it, not the schedule, sets the rate.
-- ``methods``: on the quick Pendulum preset, NSGA-II (generational, the paper's), NSGA-II
-  with ``--remutate`` (an offspring whose fingerprint is already in the population is mutated
-  again, up to ``remutate`` times), NSGA-II with the operators of Cartesian GP practice
-  (``nsga2-cgp``: ``mutation="active"``, ``selection="distinct"``), the same with half the
-  offspring made by cone crossover (``nsga2-cx``, ``crossover=0.5``), random search
-  (independent App. B mutants of the padded SAC warm start, no selection) and regularized
-  evolution (Real et al. 2019, the
-  predecessor's method, Co-Reyes et al. 2021: aging population, tournament of
-  ``tournament`` on the sum of the two objectives, oldest removed; batched by
-  ``population`` children), ``repeats`` runs each of ``evaluations`` trained evaluations:
-  the front's hypervolume against trained evaluations, mean and range over repeats; each
-  method's training CPU-hours per run, new graphs per generation and share of clone offspring;
-  the plot against trained evaluations and against CPU-hours. A front found on S_train can be
-  partly seed noise (``docs/results/proxy/README.md``: among losses that learn, Pendulum's
-  differences are of the size of seed noise), so each finished run's front is also re-scored
-  on S_valid at the same budget (``metapg validate``, ``--held-out``; warm-start SAC beside
-  it on the same seeds): the held-out hypervolume of the validated front is the figure that
-  cannot be won by fitting S_train's noise. A generational run ends its last generation past
-  ``--evaluations``, so the front of each run's first ``--evaluations`` trainings is
-  re-scored too (``metapg validate --at``): the comparison at equal budgets. ``--methods``
-  picks some; ``--run-dir`` keeps every run's store, so a killed benchmark resumes (a
-  finished run is read back, a killed one continues after its last finished generation).
+- ``methods``: on the quick Pendulum preset, NSGA-II (generational, the paper's), NSGA-II with
+  ``--remutate`` (an offspring whose fingerprint is already in the population is mutated again, up
+  to ``remutate`` times), NSGA-II with the operators of Cartesian GP practice (``nsga2-cgp``:
+  ``mutation="active"``, ``selection="distinct"``), the same with half the offspring made by cone
+  crossover (``nsga2-cx``, ``crossover=0.5``), and the schedules of
+  :mod:`metapg_gp.search.baselines`: random search (independent App. B mutants of the padded SAC
+  warm start, no selection) and regularized evolution (Real et al. 2019, the predecessor's method,
+  Co-Reyes et al. 2021: aging population, tournaments of ``--tournament`` (the config's
+  ``sample``) on the sum of the two objectives, oldest removed; batched by ``population``
+  children), ``repeats`` runs each of ``evaluations`` trained evaluations: the front's hypervolume
+  against trained evaluations, mean and range over repeats; each method's training CPU-hours per
+  run, new graphs per generation and share of clone offspring; the plot against trained
+  evaluations and against CPU-hours. A front found on S_train can be partly seed noise
+  (``docs/results/proxy/README.md``: among losses that learn, Pendulum's differences are of the
+  size of seed noise), so each finished run's front is also re-scored on S_valid at the same
+  budget (``metapg validate``, ``--held-out``; warm-start SAC beside it on the same seeds): the
+  held-out hypervolume of the validated front is the figure that cannot be won by fitting
+  S_train's noise. A generational run ends its last generation past ``--evaluations``, so the
+  front of each run's first ``--evaluations`` trainings is re-scored too (``metapg validate
+  --at``): the comparison at equal budgets. ``--methods`` picks some; ``--run-dir`` keeps every
+  run's store, so a killed benchmark resumes (a finished run is read back, a killed one continues
+  after its last finished generation).
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ class Args:
     evaluations: int = 40
     """trained evaluations per run (methods part)"""
     tournament: int = 4
-    """regularized evolution's tournament size (methods part)"""
+    """regularized evolution's tournament size (methods part; the config's ``sample``)"""
     remutate: int = 3
     """re-mutation tries of the nsga2-remutate method (methods part)"""
     methods: str = ""
@@ -135,8 +135,7 @@ def _open_ended(preset: Any, **overrides: Any) -> Any:
     return preset.config(**overrides).with_(generations=None)
 
 
-def _run(config: Any, backend: Any, seconds: float | None = None,
-         kind: type | None = None) -> dict[str, Any]:
+def _run(config: Any, backend: Any, seconds: float | None = None) -> dict[str, Any]:
     from metapg_gp.search.busy import record_interval
     from metapg_gp.search.schedule import loop_class
     from metapg_gp.search.store import RunStore
@@ -144,8 +143,7 @@ def _run(config: Any, backend: Any, seconds: float | None = None,
     with tempfile.TemporaryDirectory() as d:
         store = RunStore.create(Path(d) / "run", config.to_dict())
         callbacks = [] if seconds is None else [_WallClock(seconds)]
-        loop = (kind or loop_class(config))(config, store=store, backend=backend,
-                                            callbacks=callbacks)
+        loop = loop_class(config)(config, store=store, backend=backend, callbacks=callbacks)
         began, start = time.time(), time.monotonic()
         loop.run()
         wall = time.monotonic() - start
@@ -233,66 +231,23 @@ def bench_ray(args: Args) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- methods
-def method_classes() -> dict[str, type]:
-    from metapg_gp.genome.sampling import pad
-    from metapg_gp.search.evolve import Evolution
-    from metapg_gp.search.loop import as_individual
-    from metapg_gp.zoo import get_loss
-
-    class RandomSearch(Evolution):
-        """Independent mutants of the padded warm start; no selection."""
-
-        def step(self) -> None:
-            self.generation += 1
-            warm = get_loss(self.config.warm_start)
-            self.offspring = [self._mutate(as_individual(self.Individual,
-                                                         pad(warm, self.rng, self.config.max_size)))
-                              for _ in range(self.config.population)]
-            self.evaluate(self.offspring)
-            self._end_generation()
-
-    class RegularizedEvolution(Evolution):
-        """Aging evolution: tournaments on the sum of the objectives; the oldest leave."""
-
-        tournament = 4
-
-        def _score(self, ind: Any) -> float:
-            return sum(w * v for (_, w), v in zip(self.config.objectives, ind.fitness.values,
-                                                  strict=True))
-
-        def step(self) -> None:
-            self.generation += 1
-            ageing = self.population + self.offspring  # oldest first
-            parents = [max(self.rng.sample(ageing, min(self.tournament, len(ageing))),
-                           key=self._score) for _ in range(self.config.population)]
-            children = [self._mutate(p) for p in parents]
-            self.evaluate(children)
-            self.population = ageing[len(children):]
-            self.offspring = children
-            self._end_generation()
-
-    return {"nsga2": Evolution, "nsga2-remutate": Evolution, "nsga2-cgp": Evolution,
-            "nsga2-cx": Evolution, "random": RandomSearch,
-            "regularized": RegularizedEvolution}
-
-
-_CGP = {"mutation": "active", "selection": "distinct"}
-"""The nsga2-cgp method's settings: the operators of Cartesian GP practice."""
-OPERATORS: dict[str, dict[str, Any]] = {"nsga2-cgp": _CGP,
-                                         "nsga2-cx": {**_CGP, "crossover": 0.5}}
-"""Each NSGA-II variant's operator settings (nsga2-cx: half the offspring by cone crossover)."""
+METHODS: dict[str, dict[str, Any]] = {
+    "nsga2": {}, "nsga2-remutate": {}, "nsga2-cgp": {"mutation": "active", "selection": "distinct"},
+    "nsga2-cx": {"mutation": "active", "selection": "distinct", "crossover": 0.5},
+    "random": {"schedule": "random"}, "regularized": {"schedule": "regularized"}}
+"""Each method's config fields (:mod:`metapg_gp.search.baselines` for ``random`` and
+``regularized``; nsga2-cgp: the operators of Cartesian GP practice, nsga2-cx: and half the
+offspring by cone crossover; nsga2-remutate: ``--remutate``)."""
 
 
 def bench_methods(args: Args) -> dict[str, Any]:
     from metapg_gp.search.backends import ProcessBackend
     from metapg_gp.search.presets import get_preset
 
-    classes = method_classes()
-    chosen = [m.strip() for m in args.methods.split(",") if m.strip()] or list(classes)
-    unknown = [m for m in chosen if m not in classes]
+    chosen = [m.strip() for m in args.methods.split(",") if m.strip()] or list(METHODS)
+    unknown = [m for m in chosen if m not in METHODS]
     if unknown:
-        raise SystemExit(f"unknown method {unknown[0]!r}; expected one of: {', '.join(classes)}")
-    classes["regularized"].tournament = args.tournament
+        raise SystemExit(f"unknown method {unknown[0]!r}; expected one of: {', '.join(METHODS)}")
     out: dict[str, list[dict[str, Any]]] = {m: [] for m in chosen}
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(args.run_dir or scratch)
@@ -302,11 +257,12 @@ def bench_methods(args: Args) -> dict[str, Any]:
                     seed=args.seed + repeat, population=args.population,
                     max_evaluations=args.evaluations, evaluator=args.evaluator or None,
                     remutate=args.remutate if name == "nsga2-remutate" else 0,
-                    **OPERATORS.get(name, {}))
+                    **({"sample": args.tournament} if name == "regularized" else {}),
+                    **METHODS[name])
                 random.seed(repeat)
                 store_dir = root / f"{name}-r{repeat}"
                 with ProcessBackend(args.workers) as backend:
-                    res = method_run(cfg, classes[name], backend, store_dir)
+                    res = method_run(cfg, backend, store_dir)
                     if args.held_out:
                         res = {**res, "held_out": held_out(store_dir, backend,
                                                            args.evaluations)}
@@ -352,18 +308,18 @@ def _validated(store_dir: Path, entry: dict[str, Any], budget: int | None) -> di
                                if ref is not None else None)}
 
 
-def method_run(config: Any, kind: type, backend: Any, store_dir: Path | None
-                ) -> dict[str, Any]:
+def method_run(config: Any, backend: Any, store_dir: Path | None) -> dict[str, Any]:
     """One run of a method: its logbook and wall time. With ``store_dir`` the run's store
     stays there and its result in ``result.json``: a finished run is read back, a killed one
     continues after its last finished generation (one killed inside generation 0 starts over,
     so that no evaluation is counted as a cache hit of its own earlier try)."""
     import shutil
 
+    from metapg_gp.search.schedule import loop_class
     from metapg_gp.search.store import RunStore
 
     if store_dir is None:
-        res = _run(config, backend, kind=kind)
+        res = _run(config, backend)
         return {"log": res["log"], "wall_s": res["wall_s"]}
     done = store_dir / "result.json"
     if done.exists():
@@ -376,7 +332,7 @@ def method_run(config: Any, kind: type, backend: Any, store_dir: Path | None
     fresh = not (store_dir / "run.sqlite").exists()
     store = RunStore.create(store_dir, config.to_dict()) if fresh else RunStore.open(store_dir)
     with store:
-        loop = kind(config, store=store, backend=backend)
+        loop = loop_class(config)(config, store=store, backend=backend)
         loop.restore()
         loop.run()
         log = store.logbook()

@@ -63,7 +63,8 @@ def evolve_cmd(
     device: str = typer.Option(None, "--device", help="Torch device for training."),
     threads: int = typer.Option(None, "--threads", help=THREADS_HELP),
     schedule: str = typer.Option(None, "--schedule",
-                                 help="generational (the paper's Algorithm 1) or async."),
+                                 help="generational (the paper's Algorithm 1), async, or the "
+                                      "baselines random and regularized."),
     remutate: int = typer.Option(None, "--remutate",
                                  help="Re-mutate offspring already in the population up to N "
                                       "times."),
@@ -75,6 +76,9 @@ def evolve_cmd(
                                        "fingerprint, offspring first)."),
     tournament: int = typer.Option(None, "--tournament",
                                    help="Entrants per parent tournament (paper: 2)."),
+    sample: int = typer.Option(None, "--sample",
+                               help="Entrants per tournament of --schedule regularized "
+                                    "(default 4)."),
     crossover: float = typer.Option(None, "--crossover",
                                     help="Share of offspring made by cone crossover (paper: "
                                          "0, mutation only)."),
@@ -110,12 +114,14 @@ def evolve_cmd(
     at_least(threads, 1, "--threads")
     at_least(remutate, 0, "--remutate")
     at_least(tournament, 1, "--tournament")
+    at_least(sample, 1, "--sample")
     config = resolve_config(preset, seeds=seeds, toml=config_file, overrides={
         "seed": seed, "env": env, "budget": budget, "protocol": protocol, "kappa": kappa,
         "objectives": _objectives(objectives), "device": device, "threads": threads,
         "schedule": schedule or ("async" if fidelity else None), "fidelity": fidelity,
         "remutate": remutate, "mutation": mutation,
-        "selection": selection, "tournament": tournament, "crossover": crossover,
+        "selection": selection, "tournament": tournament, "sample": sample,
+        "crossover": crossover,
         "hurdle_env": hurdle_env,
         "generations": generations, "population": population,
         "max_evaluations": max_evaluations, "evaluator": evaluator,

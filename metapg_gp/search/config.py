@@ -22,7 +22,7 @@ from metapg_gp.search.tasks import DEFAULT_EVALUATOR, EvalSpec
 SURROGATE_EVALUATOR = "metapg_gp.scoring.surrogate:evaluate"
 DEFAULT_OBJECTIVES: tuple[tuple[str, float], ...] = (("f_perf_adj", 1.0), ("f_gen_adj", 1.0))
 VALIDATION_SEED_BASE, TEST_SEED_BASE = 1000, 2000
-SCHEDULES = ("generational", "async")
+SCHEDULES = ("generational", "async", "random", "regularized")
 SELECTIONS = ("paper", "distinct")
 
 
@@ -52,7 +52,9 @@ class EvolutionConfig:
         threads: Torch intra-op threads per evaluation (1: parallelism comes from workers).
         preset: Name of the preset the config came from.
         cache_from: Other run directories whose stores serve as a read-only cache.
-        schedule: ``generational`` (the paper's Algorithm 1) or ``async`` (steady state).
+        schedule: ``generational`` (the paper's Algorithm 1), ``async`` (steady state), or a
+            baseline search: ``random`` or ``regularized`` (aging evolution;
+            :mod:`metapg_gp.search.baselines`).
         remutate: Re-mutate an offspring whose fingerprint is already in the population up
             to this many times (0: never; diversity, see ``search.evolve``).
         mutation: ``paper`` (App. B) or ``active`` (mutate until the active part changes,
@@ -61,6 +63,8 @@ class EvolutionConfig:
             individual per fingerprint, offspring first, so a neutral offspring takes its
             parent's place: Miller's neutral drift; :func:`~metapg_gp.search.loop.distinct_pool`).
         tournament: Entrants of each parent tournament (2: the paper's binary tournament).
+        sample: Entrants of each parent tournament of the ``regularized`` schedule (aging
+            evolution's sample size; its generation 0 is Algorithm 1's, with ``tournament``).
         crossover: Share of offspring made by the cone crossover of two tournament parents
             instead of mutation (0: the paper's mutation only, App. B;
             :mod:`metapg_gp.genome.crossover`).
@@ -94,6 +98,7 @@ class EvolutionConfig:
     mutation: str = "paper"
     selection: str = "paper"
     tournament: int = 2
+    sample: int = 4
     crossover: float = 0.0
     fidelity: str | None = None
 
@@ -136,6 +141,8 @@ class EvolutionConfig:
                       f"set schedule 'async' (got {self.schedule!r})")
         if self.tournament < 1:
             raise bad(f"tournament must be at least 1, got {self.tournament}")
+        if self.sample < 1:
+            raise bad(f"sample must be at least 1, got {self.sample}")
         if not 0.0 <= self.crossover <= 1.0:
             raise bad(f"crossover must be a share in [0, 1], got {self.crossover}")
         sets = [set(self.train_seeds), set(self.validation_seeds), set(self.test_seeds)]
@@ -236,7 +243,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 _INT_TUPLES = ("train_seeds", "validation_seeds", "test_seeds")
 _OPTIONAL_INT = ("generations", "max_evaluations")
 _OPTIONAL_STR = ("protocol", "preset", "hurdle_env", "fidelity")
-_INTS = ("population", "max_size", "seed", "threads", "remutate", "tournament")
+_INTS = ("population", "max_size", "seed", "threads", "remutate", "tournament", "sample")
 _STRS = ("env", "budget", "warm_start", "evaluator", "device", "schedule", "mutation",
          "selection")
 

@@ -3,9 +3,10 @@ or opening a stored run with its own loop (docs/design.md "Asynchronous schedule
 ladder").
 
 ``generational`` is the paper's Algorithm 1 (:class:`~metapg_gp.search.evolve.Evolution`),
-``async`` the steady-state NSGA-II (:class:`~metapg_gp.search.steady.AsyncEvolution`), and an
+``async`` the steady-state NSGA-II (:class:`~metapg_gp.search.steady.AsyncEvolution`), an
 ``async`` config with a ``fidelity`` ladder runs successive halving inside it
-(:class:`~metapg_gp.search.halving.LadderEvolution`).
+(:class:`~metapg_gp.search.halving.LadderEvolution`), and ``random`` and ``regularized`` are
+the baselines of :mod:`metapg_gp.search.baselines`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from types import MappingProxyType
 from typing import Any
 
 from metapg_gp.search.backends import Backend
+from metapg_gp.search.baselines import RandomSearch, RegularizedEvolution
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
 from metapg_gp.search.halving import LadderEvolution
@@ -23,7 +25,8 @@ from metapg_gp.search.store import RunStore, StoreError
 
 # ---------------------------------------------------------------------------- the table
 LOOPS: Mapping[str, type[Evolution]] = MappingProxyType(
-    {"generational": Evolution, "async": AsyncEvolution})
+    {"generational": Evolution, "async": AsyncEvolution, "random": RandomSearch,
+     "regularized": RegularizedEvolution})
 """The loop of each ``EvolutionConfig.schedule`` (the one place that chooses it)."""
 
 
