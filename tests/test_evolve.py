@@ -279,6 +279,23 @@ def test_show_plot_and_phases(run_dir, tmp_path) -> None:
     plot_run(d)  # with a meta-validation panel
 
 
+def test_members_equal_to_a_zoo_loss_are_named(run_dir) -> None:
+    """A member with a zoo loss's gradient fingerprint is named as that loss (the warm start
+    itself is SAC); every name given is a true match."""
+    from metapg_gp.genome.fingerprint import fingerprint
+    from metapg_gp.zoo import get_loss
+
+    d, _ = run_dir
+    with RunStore.open(d, readonly=True) as store:
+        view = RunView(store)
+        assert view.reference is not None and view.zoo_match(view.reference) == "sac"
+        for m in view.members:
+            name = view.zoo_match(m)
+            assert name is None or fingerprint(get_loss(name)).digest == m.fingerprint
+    pareto = json.loads((d / "pareto.json").read_text())
+    assert all("zoo" in m for m in pareto["members"])
+
+
 def test_front_at_a_budget(run_dir, tmp_path) -> None:
     """The front of the first n trainings: the final front at the run's whole budget, a
     non-dominated set of early trainings below it, and what ``validate --at`` validates."""

@@ -62,6 +62,7 @@ def pareto_data(view: RunView) -> dict[str, Any]:
             "meta_train": _scores(ref.train), "meta_validation": _scores(ref.validation)},
         "members": [{
             "index": m.index, "fingerprint": m.fingerprint, "roles": view.roles(m),
+            "zoo": view.zoo_match(m),
             "graph": m.graph.to_dict(), "formulas": f,
             "meta_train": _scores(m.train), "meta_validation": _scores(m.validation),
             "meta_test": {env: _scores(r) for env, r in m.tests.items()},

@@ -116,7 +116,9 @@ def table(view: RunView) -> str:
                 row.append(_fmt(v) + delta)
         row += [_fmt((m.validation or m.train).scores.get(k)) for k in inst]
         rung = m.train.extra.get(RUNG)
+        zoo = None if m is ref else view.zoo_match(m)
         row.append(", ".join((["warm start"] if m is ref else view.roles(m))
+                             + ([f"= zoo {zoo}"] if zoo is not None else [])
                              + ([f"rung {rung}"] if rung is not None else [])))
         rows.append(row)
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]

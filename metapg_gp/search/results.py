@@ -73,6 +73,7 @@ class RunView:
         self._warm_digest = fingerprint(self.warm_start).digest or ""
         self.reference = self._reference()
         self.validated: list[MemberView] = []
+        self._zoo: dict[str, str] | None = None  # fingerprint -> zoo name, on first use
         self.members = self._members()
         for m in self.members:
             for t in self.tests:
@@ -160,6 +161,21 @@ class RunView:
 
     def roles(self, member: MemberView) -> list[str]:
         return [r for r in ROLES if self.best(r) is member]
+
+    def zoo_match(self, member: MemberView) -> str | None:
+        """The zoo loss ``member`` is equivalent to (the same gradient fingerprint, docs/
+        design.md "Fingerprints and the cache"), if any: a rediscovered published loss, or a
+        member that is the warm start under inactive nodes."""
+        if self._zoo is None:
+            from metapg_gp.genome.fingerprint import fingerprint
+            from metapg_gp.zoo import ZOO, get_loss
+
+            self._zoo = {}
+            for name in ZOO:
+                digest = fingerprint(get_loss(name)).digest
+                if digest is not None:
+                    self._zoo.setdefault(digest, name)
+        return self._zoo.get(member.fingerprint)
 
     def member(self, spec: str) -> MemberView:
         """A front member by role or index (``metapg test --member``)."""
