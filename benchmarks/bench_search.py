@@ -55,6 +55,7 @@ import os
 import random
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -308,7 +309,8 @@ def _validated(store_dir: Path, entry: dict[str, Any], budget: int | None) -> di
                                if ref is not None else None)}
 
 
-def method_run(config: Any, backend: Any, store_dir: Path | None) -> dict[str, Any]:
+def method_run(config: Any, backend: Any, store_dir: Path | None,
+               callbacks: Sequence[Any] = ()) -> dict[str, Any]:
     """One run of a method: its logbook and wall time. With ``store_dir`` the run's store
     stays there and its result in ``result.json``: a finished run is read back, a killed one
     continues after its last finished generation (one killed inside generation 0 starts over,
@@ -332,7 +334,7 @@ def method_run(config: Any, backend: Any, store_dir: Path | None) -> dict[str, A
     fresh = not (store_dir / "run.sqlite").exists()
     store = RunStore.create(store_dir, config.to_dict()) if fresh else RunStore.open(store_dir)
     with store:
-        loop = loop_class(config)(config, store=store, backend=backend)
+        loop = loop_class(config)(config, store=store, backend=backend, callbacks=callbacks)
         loop.restore()
         loop.run()
         log = store.logbook()

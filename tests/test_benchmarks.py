@@ -163,33 +163,31 @@ def test_learning_margin_prints_each_trainers_returns_and_command(capsys) -> Non
 def test_bench_search_methods_resume_a_killed_run(tmp_path, method: str) -> None:
     """With --run-dir a method's run killed after a checkpoint continues from it and ends
     with the logbook of an uninterrupted run; a finished run is read back, not run again."""
-    from benchmarks.bench_search import OPERATORS, method_classes, method_run
+    from benchmarks.bench_search import METHODS, method_run
     from metapg_gp.search.backends import SerialBackend
     from metapg_gp.search.config import SURROGATE_EVALUATOR, EvolutionConfig
+    from metapg_gp.search.evolve import Callback
 
-    cls = method_classes()[method]
-
-    class Killed(cls):  # type: ignore[misc, valid-type]
-        def _end_generation(self) -> None:
-            super()._end_generation()  # the checkpoint of this generation is written
-            if self.generation == 2:
+    class Kill(Callback):
+        def on_generation(self, evo, record) -> None:  # after the generation's checkpoint
+            if evo.generation == 2:
                 raise KeyboardInterrupt
 
     cfg = EvolutionConfig(population=4, generations=None, max_evaluations=14, seed=1,
-                          evaluator=SURROGATE_EVALUATOR, **OPERATORS.get(method, {}))
+                          evaluator=SURROGATE_EVALUATOR, **METHODS[method])
     timing = {"cpu_s", "wall_s", "utilization"}
 
     def rows(res: dict) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in timing} for r in res["log"]]
 
-    ref = method_run(cfg, cls, SerialBackend(), tmp_path / "ref")
+    ref = method_run(cfg, SerialBackend(), tmp_path / "ref")
     with pytest.raises(KeyboardInterrupt):
-        method_run(cfg, Killed, SerialBackend(), tmp_path / "killed")
+        method_run(cfg, SerialBackend(), tmp_path / "killed", callbacks=[Kill()])
     assert not (tmp_path / "killed" / "result.json").exists()
     before = finished(tmp_path / "killed" / "run.sqlite")
-    resumed = method_run(cfg, cls, SerialBackend(), tmp_path / "killed")
+    resumed = method_run(cfg, SerialBackend(), tmp_path / "killed")
     assert rows(resumed) == rows(ref) and len(ref["log"]) > 3
     nothing_redone(before, finished(tmp_path / "killed" / "run.sqlite"))
     stamp = (tmp_path / "killed" / "result.json").stat().st_mtime_ns
-    assert rows(method_run(cfg, cls, SerialBackend(), tmp_path / "killed")) == rows(ref)
+    assert rows(method_run(cfg, SerialBackend(), tmp_path / "killed")) == rows(ref)
     assert (tmp_path / "killed" / "result.json").stat().st_mtime_ns == stamp
