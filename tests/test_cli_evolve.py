@@ -101,6 +101,10 @@ def test_presets_and_merge(quick_run: Path, tmp_path: Path) -> None:
     (["show", "{bad}"], "not a MetaPG run store"),
     (["resume", "{bad}"], "not a MetaPG run store"),
     (["validate", "{bad}"], "not a MetaPG run store"),
+    (["validate", "{run}", "--at", "0"], "--at must be at least 1"),
+    (["validate", "{run}", "--at", "3", "--top", "2", "--backend", "serial"],
+     "choose one of --all, --top and --at"),
+    (["evolve", "--schedule", "hillclimb"], "unknown schedule 'hillclimb'"),
     (["plot", "{bad}"], "not a MetaPG run store"),
     (["resume", "{missing}"], "does not exist"),
 ])
