@@ -318,7 +318,7 @@ def extend_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[S
         if node.op in pset.inputs:
             shapes.append(pset.inputs[node.op].shape)
             continue
-        bad = [a for a in node.args if a in errors]
+        bad = [a for a in node.args if a in errors] if errors else None
         if bad:
             errors[i] = f"depends on inconsistent node {bad[0]}"
             shapes.append(None)

@@ -50,6 +50,9 @@ def broadcast(*shapes: Shape) -> Shape:
     Raises:
         ShapeError: when two dims on one axis differ and neither is ``"1"``.
     """
+    first = shapes[0]
+    if all(s == first for s in shapes[1:]):  # the common case in a graph: nothing to check
+        return first
     out: list[str] = []
     for axis in range(2):
         dims = {s[axis] for s in shapes} - {"1"}
