@@ -220,6 +220,42 @@ def test_bench_gp_runs_end_to_end_and_prints_every_figure(tmp_path: Path) -> Non
     assert (tmp_path / "success_and_error.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_a_killed_benchmark_resumes_from_its_finished_runs(tmp_path: Path) -> None:
+    """Each run is kept under OUT/cells/ as it ends; a re-run reuses the finished runs (a row
+    cut short by the kill is dropped and run again) and gives the uninterrupted result."""
+    command = ["bench", "gp", "--runs", "2", "--budget", "150", "--functions", "nguyen-1",
+               "--methods", "dag-es,tree"]
+    whole = runner.invoke(app, [*command, "--out", str(tmp_path / "whole")])
+    assert whole.exit_code == 0, whole.output
+    killed = tmp_path / "killed" / "cells"
+    killed.mkdir(parents=True)
+    for path in (tmp_path / "whole" / "cells").iterdir():
+        if not path.name.startswith("nguyen-1__dag-es"):  # that cell never started
+            (killed / path.name).write_bytes(path.read_bytes())
+    tree = killed / "nguyen-1__tree.csv"
+    lines = tree.read_text().splitlines(keepends=True)
+    assert len(lines) == 3  # header and two runs
+    tree.write_text(lines[0] + lines[1] + lines[2][:25])  # killed while writing run 2
+    resumed = runner.invoke(app, [*command, "--out", str(tmp_path / "killed")])
+    assert resumed.exit_code == 0, resumed.output
+    assert re.search(r"nguyen-1\s+tree .*\(1 runs from .*nguyen-1__tree\.csv\)", resumed.output)
+    assert not re.search(r"nguyen-1\s+dag-es .*runs from", resumed.output)
+
+    def outcomes(out: str) -> list[dict[str, str]]:
+        with (tmp_path / out / "runs.csv").open() as f:
+            return [{k: v for k, v in r.items() if k not in ("wall_s", "cpu_s")}
+                    for r in csv.DictReader(f)]
+
+    assert outcomes("killed") == outcomes("whole") and len(outcomes("whole")) == 4
+    assert len((killed / "nguyen-1__tree.csv").read_text().splitlines()) == 3  # cut row gone
+    again = runner.invoke(app, [*command, "--out", str(tmp_path / "killed")])
+    assert again.exit_code == 0 and again.output.count("(2 runs from") == 2, again.output
+    other = runner.invoke(app, [*command[:5], "200", *command[6:], "--out",
+                                str(tmp_path / "killed")])
+    assert other.exit_code != 0
+    assert "holds runs with other budget, max_candidates" in str(other.exception)
+
+
 def test_importing_the_language_registers_nothing() -> None:
     from metapg_gp.language import registry
 

@@ -187,13 +187,21 @@ def read_runs(paths: Sequence[str | Path]) -> list[RunResult]:
     Args:
         paths: The files (e.g. of two processes that ran different functions).
     """
-    types = {f.name: f.type for f in dataclasses.fields(RunResult)}
     out = []
     for path in paths:
         with Path(path).open(newline="") as f:
-            for row in csv.DictReader(f):
-                out.append(RunResult(**{k: _parse(v, str(types[k])) for k, v in row.items()}))
+            out += [parse_run(row) for row in csv.DictReader(f)]
     return out
+
+
+def parse_run(row: dict[str, str]) -> RunResult:
+    """One CSV row of :func:`write_csv` as a :class:`RunResult`.
+
+    Raises:
+        ValueError: when a cell does not parse as its field's type.
+    """
+    types = {f.name: str(f.type) for f in dataclasses.fields(RunResult)}
+    return RunResult(**{k: _parse(v, types[k]) for k, v in row.items()})
 
 
 def _parse(text: str, kind: str) -> object:

@@ -32,6 +32,10 @@ functions that are never reported (``settings_search.py``), ``--settings FILE`` 
 - per method over all functions: pooled successes with Fisher's exact p (two-sided) against
   the tree GP's, the functions on which its median best RMSE is lower than the tree's, CPU per
   evaluation, and how its runs ended (success / budget / cap); then the search issue's targets.
+
+# resuming
+With ``--out``, each run is written to ``OUT/cells/`` as it ends (``runlog.py``): a killed
+benchmark, re-run with the same command, reuses the finished runs and runs the rest.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from . import report, settings_search
 from .dag_search import DagSettings
 from .methods import METHODS, Defaults, RunResult, load_settings, method_settings, run_one
 from .problems import NAMES, SETTINGS_NAMES, make_problem
+from .runlog import CellLog, cell_config
 from .tree_search import TreeSettings
 
 PARTS = ("benchmark", "settings")
@@ -103,7 +108,8 @@ class Args:
     merge: str = ""
     """runs.csv files of earlier runs, comma-separated: report them together, run nothing"""
     out: str = ""
-    """directory for the outputs (empty: print only)"""
+    """directory for the outputs (empty: print only); each finished run is kept in OUT/cells/
+    and a later benchmark with the same --out and settings reuses it (resume after a kill)"""
 
 
 def _functions(args: Args) -> list[str]:
@@ -122,12 +128,30 @@ def _defaults(args: Args) -> Defaults:
                     args.tree_population)
 
 
-def _runs(function: str, method: str, settings: DagSettings | TreeSettings, args: Args
-          ) -> list[RunResult]:
+def _runs(function: str, method: str, settings: DagSettings | TreeSettings, args: Args,
+          log: CellLog | None = None) -> list[RunResult]:
+    """The cell's runs, each kept in ``log`` as it ends; runs ``log`` holds are reused."""
     problem = make_problem(function)
-    return [run_one(problem, method, args.seed + k, settings, budget=args.budget, hit=args.hit,
-                    max_candidates=args.max_candidates * args.budget)
-            for k in range(args.runs)]
+    done = log.finished() if log else {}
+    runs = []
+    for seed in range(args.seed, args.seed + args.runs):
+        if seed not in done:
+            done[seed] = run_one(problem, method, seed, settings, budget=args.budget,
+                                 hit=args.hit, max_candidates=args.max_candidates * args.budget)
+            if log:
+                log.add(done[seed])
+        runs.append(done[seed])
+    return runs
+
+
+def _log(function: str, method: str, settings: DagSettings | TreeSettings, args: Args
+         ) -> CellLog | None:
+    """The cell's run log under ``--out`` (none without ``--out``)."""
+    if not args.out:
+        return None
+    return CellLog(Path(args.out), cell_config(
+        function, method, settings, budget=args.budget, hit=args.hit,
+        max_candidates=args.max_candidates * args.budget))
 
 
 def _settings_part(args: Args, functions: list[str], methods: list[str]) -> int:
@@ -199,13 +223,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     with torch_threads(1):
         for function in functions:
             for method in methods:
-                cell = _runs(function, method, plan[method], args)
+                log = _log(function, method, plan[method], args)
+                reused = len(set(log.finished()) & set(range(args.seed, args.seed + args.runs))
+                             ) if log else 0
+                cell = _runs(function, method, plan[method], args, log)
                 results += cell
                 summaries.append(report.summarize(cell))
                 s = summaries[-1]
                 print(f"  {function:<15} {method:<10} {s.successes}/{s.runs} successes, "
-                      f"median best RMSE {s.median_best_rmse:.3g}, {s.cpu_s:.0f} CPU s",
-                      flush=True)
+                      f"median best RMSE {s.median_best_rmse:.3g}, {s.cpu_s:.0f} CPU s"
+                      + (f" ({reused} runs from {log.path})" if reused else ""), flush=True)
     _report(results, summaries, args,
             (time.perf_counter() - wall, time.process_time() - cpu))
     return 0

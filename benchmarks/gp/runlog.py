@@ -1,0 +1,90 @@
+"""Finished runs of the GP benchmark, kept under ``OUT/cells/`` so that a killed benchmark
+resumes where it stopped (a full benchmark is many CPU-hours on a small machine).
+
+One CSV per function and method gets a row as each run ends, beside a JSON of everything its
+runs depend on (the method's settings, budget, success threshold and candidate cap). A later
+benchmark with the same ``--out`` reuses the rows of the seeds it asks for and runs the rest;
+one whose settings differ stops with one line rather than mixing runs of two settings. A
+run's outcome depends only on these and its seed (its CPU seconds excepted), so a reused row
+is the row a new run would give.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from .methods import RunResult
+from .report import parse_run
+
+FIELDS = [f.name for f in dataclasses.fields(RunResult)]
+
+
+def cell_config(function: str, method: str, settings: object, *, budget: int, hit: float,
+                max_candidates: int) -> dict[str, Any]:
+    """What the runs of one cell depend on, besides their seeds, as JSON-ready data."""
+    return {"function": function, "method": method, "settings_type": type(settings).__name__,
+            "settings": dataclasses.asdict(settings),  # type: ignore[call-overload]
+            "budget": budget, "hit": hit, "max_candidates": max_candidates}
+
+
+class CellLog:
+    """The finished runs of one function and method under ``out``.
+
+    Args:
+        out: The benchmark's output folder.
+        config: From :func:`cell_config`.
+
+    Raises:
+        SystemExit: when ``out`` already holds runs of this cell under other settings.
+    """
+
+    def __init__(self, out: Path, config: dict[str, Any]) -> None:
+        folder = out / "cells"
+        folder.mkdir(parents=True, exist_ok=True)
+        stem = f"{config['function']}__{config['method']}"
+        self.path = folder / f"{stem}.csv"
+        meta = folder / f"{stem}.json"
+        normal = json.loads(json.dumps(config))  # tuples as lists, as they read back
+        if meta.exists():
+            old = json.loads(meta.read_text())
+            if old != normal:
+                diff = sorted(k for k in normal if old.get(k) != normal[k])
+                raise SystemExit(f"{meta} holds runs with other {', '.join(diff)}; use another "
+                                 f"--out (or remove that folder to start the cell over)")
+        else:
+            meta.write_text(json.dumps(normal, indent=1, sort_keys=True) + "\n")
+
+    def finished(self) -> dict[int, RunResult]:
+        """The runs written so far, by seed (a last row cut short by a kill is dropped)."""
+        if not self.path.exists():
+            return {}
+        text = self.path.read_text()
+        text = text[:text.rfind("\n") + 1]  # each row is written whole, ending in a newline
+        runs: dict[int, RunResult] = {}
+        for row in csv.DictReader(io.StringIO(text, newline="")):
+            run = parse_run(row)
+            runs[run.seed] = run
+        return runs
+
+    def add(self, run: RunResult) -> None:
+        """Append ``run`` as one write, on disk before the next run starts (a last row cut
+        short by a kill is dropped first)."""
+        data = self.path.read_bytes() if self.path.exists() else b""
+        keep = data.rfind(b"\n") + 1  # the whole rows
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=FIELDS)
+        if keep == 0:
+            writer.writeheader()
+        writer.writerow(dataclasses.asdict(run))
+        with self.path.open("r+b" if data else "wb") as f:
+            f.seek(keep)
+            f.truncate()
+            f.write(buffer.getvalue().encode())
+            f.flush()
+            os.fsync(f.fileno())
