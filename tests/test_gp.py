@@ -232,13 +232,14 @@ def test_a_killed_benchmark_resumes_from_its_finished_runs(tmp_path: Path) -> No
     for path in (tmp_path / "whole" / "cells").iterdir():
         if not path.name.startswith("nguyen-1__dag-es"):  # that cell never started
             (killed / path.name).write_bytes(path.read_bytes())
-    tree = killed / "nguyen-1__tree.csv"
+    (tree,) = killed.glob("nguyen-1__tree__*.csv")
     lines = tree.read_text().splitlines(keepends=True)
     assert len(lines) == 3  # header and two runs
     tree.write_text(lines[0] + lines[1] + lines[2][:25])  # killed while writing run 2
     resumed = runner.invoke(app, [*command, "--out", str(tmp_path / "killed")])
     assert resumed.exit_code == 0, resumed.output
-    assert re.search(r"nguyen-1\s+tree .*\(1 runs from .*nguyen-1__tree\.csv\)", resumed.output)
+    assert re.search(r"nguyen-1\s+tree .*\(1 runs from .*nguyen-1__tree__\w+\.csv\)",
+                     resumed.output)
     assert not re.search(r"nguyen-1\s+dag-es .*runs from", resumed.output)
 
     def outcomes(out: str) -> list[dict[str, str]]:
@@ -247,13 +248,16 @@ def test_a_killed_benchmark_resumes_from_its_finished_runs(tmp_path: Path) -> No
                     for r in csv.DictReader(f)]
 
     assert outcomes("killed") == outcomes("whole") and len(outcomes("whole")) == 4
-    assert len((killed / "nguyen-1__tree.csv").read_text().splitlines()) == 3  # cut row gone
+    assert len(tree.read_text().splitlines()) == 3  # the cut row is gone
     again = runner.invoke(app, [*command, "--out", str(tmp_path / "killed")])
     assert again.exit_code == 0 and again.output.count("(2 runs from") == 2, again.output
-    other = runner.invoke(app, [*command[:5], "200", *command[6:], "--out",
-                                str(tmp_path / "killed")])
-    assert other.exit_code != 0
-    assert "holds runs with other budget, max_candidates" in str(other.exception)
+    other = runner.invoke(app, [*command[:5], "120", *command[6:], "--out",
+                                str(tmp_path / "killed")])  # another budget: other cells
+    assert other.exit_code == 0 and "runs from" not in other.output, other.output
+    assert len(list(killed.glob("nguyen-1__tree__*.csv"))) == 2
+    config = json.loads(tree.with_suffix(".json").read_text())
+    assert (config["budget"], config["method"], config["settings_type"]) == (
+        150, "tree", "TreeSettings")
 
 
 def test_importing_the_language_registers_nothing() -> None:
@@ -319,16 +323,23 @@ def test_constants_for_both_methods(bench: dict[str, ModuleType]) -> None:
 
 
 def test_settings_are_chosen_written_and_read_back(tmp_path: Path) -> None:
-    out = runner.invoke(app, ["bench", "gp", "--part", "settings", "--runs", "1", "--budget",
-                              "40", "--functions", "koza-2", "--methods", "dag-es,tree",
-                              "--grid-sizes", "12", "--grid-lambdas", "2", "4",
-                              "--grid-tree-populations", "30", "--out", str(tmp_path)])
+    command = ["bench", "gp", "--part", "settings", "--runs", "1", "--budget", "40",
+               "--functions", "koza-2", "--methods", "dag-es,tree", "--grid-sizes", "12",
+               "--grid-lambdas", "2", "4", "--grid-tree-populations", "30", "--out",
+               str(tmp_path)]
+    out = runner.invoke(app, command)
     assert out.exit_code == 0, out.output
     data = json.loads((tmp_path / "settings.json").read_text())
     assert data["chosen"]["tree"] == {"population": 30}
     assert data["chosen"]["dag-es"]["max_size"] == 12
     assert data["provenance"]["functions"] == ["koza-2"] and len(data["provenance"]["grid"]) == 3
     assert "re-run: python benchmarks/bench_gp.py --part settings" in out.output
+    cells = sorted((tmp_path / "cells").glob("*.csv"))
+    assert len(cells) == 3  # one per grid point: a stopped search resumes at the run
+    again = runner.invoke(app, command)  # every run reused: the same choice
+    assert again.exit_code == 0 and sorted((tmp_path / "cells").glob("*.csv")) == cells
+    assert all(len(c.read_text().splitlines()) == 2 for c in cells)  # header, the one run
+    assert json.loads((tmp_path / "settings.json").read_text())["chosen"] == data["chosen"]
     run = runner.invoke(app, ["bench", "gp", "--runs", "1", "--budget", "30", "--functions",
                               "nguyen-1", "--methods", "dag-es,tree", "--settings",
                               str(tmp_path / "settings.json")])

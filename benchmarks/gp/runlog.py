@@ -1,18 +1,21 @@
 """Finished runs of the GP benchmark, kept under ``OUT/cells/`` so that a killed benchmark
-resumes where it stopped (a full benchmark is many CPU-hours on a small machine).
+or settings search resumes where it stopped (a full benchmark is many CPU-hours on a small
+machine).
 
-One CSV per function and method gets a row as each run ends, beside a JSON of everything its
-runs depend on (the method's settings, budget, success threshold and candidate cap). A later
-benchmark with the same ``--out`` reuses the rows of the seeds it asks for and runs the rest;
-one whose settings differ stops with one line rather than mixing runs of two settings. A
-run's outcome depends only on these and its seed (its CPU seconds excepted), so a reused row
-is the row a new run would give.
+A cell (one function, method and settings, with the budget, success threshold and candidate
+cap) has one CSV that gets a row as each run ends, named by a digest of that configuration and
+kept beside its JSON. A later command with the same ``--out`` reuses the rows of the seeds it
+asks for and runs the rest; a cell of other settings has another digest, so runs of two
+settings never mix (as the run store keys records by fingerprint). A run's outcome depends
+only on its cell and seed (its CPU and wall seconds excepted), so a reused row is the row a new
+run would give.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import os
@@ -34,31 +37,23 @@ def cell_config(function: str, method: str, settings: object, *, budget: int, hi
 
 
 class CellLog:
-    """The finished runs of one function and method under ``out``.
+    """The finished runs of one cell under ``out``.
 
     Args:
-        out: The benchmark's output folder.
+        out: The command's output folder.
         config: From :func:`cell_config`.
-
-    Raises:
-        SystemExit: when ``out`` already holds runs of this cell under other settings.
     """
 
     def __init__(self, out: Path, config: dict[str, Any]) -> None:
         folder = out / "cells"
         folder.mkdir(parents=True, exist_ok=True)
-        stem = f"{config['function']}__{config['method']}"
+        text = json.dumps(config, indent=1, sort_keys=True) + "\n"
+        digest = hashlib.sha256(text.encode()).hexdigest()[:10]
+        stem = f"{config['function']}__{config['method']}__{digest}"
         self.path = folder / f"{stem}.csv"
         meta = folder / f"{stem}.json"
-        normal = json.loads(json.dumps(config))  # tuples as lists, as they read back
-        if meta.exists():
-            old = json.loads(meta.read_text())
-            if old != normal:
-                diff = sorted(k for k in normal if old.get(k) != normal[k])
-                raise SystemExit(f"{meta} holds runs with other {', '.join(diff)}; use another "
-                                 f"--out (or remove that folder to start the cell over)")
-        else:
-            meta.write_text(json.dumps(normal, indent=1, sort_keys=True) + "\n")
+        if not meta.exists():
+            meta.write_text(text)
 
     def finished(self) -> dict[int, RunResult]:
         """The runs written so far, by seed (a last row cut short by a kill is dropped)."""

@@ -35,7 +35,8 @@ functions that are never reported (``settings_search.py``), ``--settings FILE`` 
 
 # resuming
 With ``--out``, each run is written to ``OUT/cells/`` as it ends (``runlog.py``): a killed
-benchmark, re-run with the same command, reuses the finished runs and runs the rest.
+benchmark or settings search, re-run with the same command, reuses the finished runs of the
+same settings and runs the rest.
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ class Args:
     """runs.csv files of earlier runs, comma-separated: report them together, run nothing"""
     out: str = ""
     """directory for the outputs (empty: print only); each finished run is kept in OUT/cells/
-    and a later benchmark with the same --out and settings reuses it (resume after a kill)"""
+    and a later command with the same --out reuses the runs of the same settings (resume)"""
 
 
 def _functions(args: Args) -> list[str]:
@@ -163,7 +164,7 @@ def _settings_part(args: Args, functions: list[str], methods: list[str]) -> int:
 
     def cell(function: str, method: str, point: dict[str, int]) -> list[RunResult]:
         settings = method_settings(method, _defaults(args), {method: point}, args.constants)
-        return _runs(function, method, settings, args)
+        return _runs(function, method, settings, args, _log(function, method, settings, args))
 
     line = command("bench_gp", args)
 
