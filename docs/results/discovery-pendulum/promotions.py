@@ -1,0 +1,49 @@
+"""The discovery run's promotions: each candidate that reached rung 2, its S_train score on
+rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same budget), and its formula's diff
+against warm-start SAC.
+
+Run (read-only on the store; safe while the run goes on):
+    python docs/results/discovery-pendulum/promotions.py docs/results/discovery-pendulum/run
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import sys
+from pathlib import Path
+
+from metapg_gp.formulas import diff, format_diff
+from metapg_gp.genome.fingerprint import fingerprint
+from metapg_gp.genome.graph import LossGraph
+from metapg_gp.zoo import sac
+
+
+def main(run_dir: str) -> None:
+    db = sqlite3.connect(f"file:{Path(run_dir) / 'run.sqlite'}?mode=ro", uri=True)
+    scores: dict[str, dict[int, dict[str, float]]] = {}
+    graphs: dict[str, str] = {}
+    for fp, seeds, text, graph in db.execute(
+            "select e.fingerprint, e.seeds, e.scores, g.json from evaluations e join graphs g "
+            "on g.hash = e.graph where e.status = 'ok' and e.phase != 'hurdle' "
+            "order by e.created"):
+        scores.setdefault(fp, {})[len(json.loads(seeds))] = json.loads(text)
+        graphs[fp] = graph
+    warm = fingerprint(sac()).digest
+    top = [fp for fp, by in scores.items() if 10 in by]
+    print(f"rung 1 (3 seeds): {len(scores)} candidates; promoted to rung 2 (10 seeds): "
+          f"{len(top)}")
+    print("fingerprint  f_perf_adj 3 -> 10 seeds   f_gen_adj 3 -> 10 seeds")
+    for fp in top:
+        a, b = scores[fp][3], scores[fp][10]
+        print(f"{fp[:10]}   {a['f_perf_adj']:.3f} -> {b['f_perf_adj']:.3f}            "
+              f"{a['f_gen_adj']:.3f} -> {b['f_gen_adj']:.3f}"
+              + ("   warm start" if fp == warm else ""))
+    for fp in top:
+        if fp != warm:
+            graph = LossGraph.from_json(graphs[fp])
+            print(f"\n{fp[:10]} against SAC:\n" + format_diff(diff(graph)))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
