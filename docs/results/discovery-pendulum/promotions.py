@@ -8,34 +8,33 @@ Run (read-only on the store; safe while the run goes on):
 
 from __future__ import annotations
 
-import json
-import sqlite3
 import sys
-from pathlib import Path
 
 from metapg_gp.formulas import diff, format_diff
 from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.genome.graph import LossGraph
+from metapg_gp.search.ladder import RUNG_LABEL
+from metapg_gp.search.store import RunStore
+from metapg_gp.status import Status
 from metapg_gp.zoo import sac
 
 
 def main(run_dir: str) -> None:
-    db = sqlite3.connect(f"file:{Path(run_dir) / 'run.sqlite'}?mode=ro", uri=True)
-    scores: dict[str, dict[int, dict[str, float]]] = {}
+    scores: dict[str, dict[int, dict[str, float]]] = {}  # fingerprint -> rung -> scores
     graphs: dict[str, str] = {}
-    for fp, seeds, text, graph in db.execute(
-            "select e.fingerprint, e.seeds, e.scores, g.json from evaluations e join graphs g "
-            "on g.hash = e.graph where e.status = 'ok' and e.phase != 'hurdle' "
-            "order by e.created"):
-        scores.setdefault(fp, {})[len(json.loads(seeds))] = json.loads(text)
-        graphs[fp] = graph
+    with RunStore.open(run_dir, readonly=True) as store:
+        for stored in store.evaluations("train"):
+            rec, rung = stored.record, stored.record.extra.get(RUNG_LABEL)
+            if rec.status is Status.OK and rec.fingerprint and rung in (1, 2):
+                scores.setdefault(rec.fingerprint, {})[rung] = rec.scores
+                graphs[rec.fingerprint] = stored.graph_json
     warm = fingerprint(sac()).digest
-    top = [fp for fp, by in scores.items() if 10 in by]
+    top = [fp for fp, by in scores.items() if 2 in by and 1 in by]
     print(f"rung 1 (3 seeds): {len(scores)} candidates; promoted to rung 2 (10 seeds): "
           f"{len(top)}")
     print("fingerprint  f_perf_adj 3 -> 10 seeds   f_gen_adj 3 -> 10 seeds")
     for fp in top:
-        a, b = scores[fp][3], scores[fp][10]
+        a, b = scores[fp][1], scores[fp][2]
         print(f"{fp[:10]}   {a['f_perf_adj']:.3f} -> {b['f_perf_adj']:.3f}            "
               f"{a['f_gen_adj']:.3f} -> {b['f_gen_adj']:.3f}"
               + ("   warm start" if fp == warm else ""))
