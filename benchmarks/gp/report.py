@@ -200,8 +200,10 @@ def parse_run(row: dict[str, str]) -> RunResult:
     Raises:
         ValueError: when a cell does not parse as its field's type.
     """
-    types = {f.name: str(f.type) for f in dataclasses.fields(RunResult)}
-    return RunResult(**{k: _parse(v, types[k]) for k, v in row.items()})
+    return RunResult(**{k: _parse(v, _FIELD_TYPES[k]) for k, v in row.items()})
+
+
+_FIELD_TYPES = {f.name: str(f.type) for f in dataclasses.fields(RunResult)}
 
 
 def _parse(text: str, kind: str) -> object:

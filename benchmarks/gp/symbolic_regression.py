@@ -130,19 +130,21 @@ def _defaults(args: Args) -> Defaults:
 
 
 def _runs(function: str, method: str, settings: DagSettings | TreeSettings, args: Args,
-          log: CellLog | None = None) -> list[RunResult]:
-    """The cell's runs, each kept in ``log`` as it ends; runs ``log`` holds are reused."""
+          log: CellLog | None = None) -> tuple[list[RunResult], int]:
+    """The cell's runs, each kept in ``log`` as it ends, and how many came from ``log``."""
     problem = make_problem(function)
     done = log.finished() if log else {}
-    runs = []
+    runs, reused = [], 0
     for seed in range(args.seed, args.seed + args.runs):
-        if seed not in done:
+        if seed in done:
+            reused += 1
+        else:
             done[seed] = run_one(problem, method, seed, settings, budget=args.budget,
                                  hit=args.hit, max_candidates=args.max_candidates * args.budget)
             if log:
                 log.add(done[seed])
         runs.append(done[seed])
-    return runs
+    return runs, reused
 
 
 def _log(function: str, method: str, settings: DagSettings | TreeSettings, args: Args
@@ -164,7 +166,7 @@ def _settings_part(args: Args, functions: list[str], methods: list[str]) -> int:
 
     def cell(function: str, method: str, point: dict[str, int]) -> list[RunResult]:
         settings = method_settings(method, _defaults(args), {method: point}, args.constants)
-        return _runs(function, method, settings, args, _log(function, method, settings, args))
+        return _runs(function, method, settings, args, _log(function, method, settings, args))[0]
 
     line = command("bench_gp", args)
 
@@ -225,15 +227,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         for function in functions:
             for method in methods:
                 log = _log(function, method, plan[method], args)
-                reused = len(set(log.finished()) & set(range(args.seed, args.seed + args.runs))
-                             ) if log else 0
-                cell = _runs(function, method, plan[method], args, log)
+                cell, reused = _runs(function, method, plan[method], args, log)
                 results += cell
                 summaries.append(report.summarize(cell))
                 s = summaries[-1]
                 print(f"  {function:<15} {method:<10} {s.successes}/{s.runs} successes, "
                       f"median best RMSE {s.median_best_rmse:.3g}, {s.cpu_s:.0f} CPU s"
-                      + (f" ({reused} runs from {log.path})" if reused else ""), flush=True)
+                      + (f" ({reused} runs from {log.path})" if log and reused else ""),
+                      flush=True)
     _report(results, summaries, args,
             (time.perf_counter() - wall, time.process_time() - cpu))
     return 0
