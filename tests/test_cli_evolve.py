@@ -1,4 +1,5 @@
-"""The evolution commands end to end: evolve, show, plot, validate, test, merge, resume.
+"""The evolution commands end to end: evolve, show, plot, validate, test, merge, resume,
+upgrade.
 
 Evaluator: the surrogate fitness (``metapg_gp.scoring.surrogate``), passed by ``EVALUATOR`` below;
 drop that flag to run the same checks with the real ``metapg_gp.scoring.evaluate:evaluate``.
@@ -88,6 +89,37 @@ def test_presets_and_merge(quick_run: Path, tmp_path: Path) -> None:
     r = metapg("merge", quick_run, other, "--out", tmp_path / "merged")
     assert r.exit_code == 0 and (tmp_path / "merged" / "pareto.json").exists()
     assert metapg("show", tmp_path / "merged").exit_code == 0
+
+
+def _as_plain_store(run_dir: Path) -> None:
+    """Rewrite a run's store as format metapg-run/1 wrote it (JSON text, no packing)."""
+    from metapg_gp.search.schema import PACKED, PLAIN_FORMAT
+    from metapg_gp.search.store import RunStore
+
+    with RunStore.open(run_dir) as store:
+        store.packed = False
+        for table, column in PACKED:
+            store.db.execute(f"UPDATE {table} SET {column} = metapg_repack({column})")
+        store.set_meta("format", PLAIN_FORMAT)
+
+
+def test_upgrade_a_plain_store_and_resume_it(tmp_path: Path) -> None:
+    """A store written before metapg-run/2 resumes as it is; `upgrade` packs it, shows the
+    same run, and the run resumes on from it."""
+    d = tmp_path / "run"
+    assert metapg("evolve", "--generations", "1", "--population", "4", "--run-dir", d,
+                  "--backend", "serial", "--quiet", *EVALUATOR).exit_code == 0
+    _as_plain_store(d)
+    assert metapg("resume", d, "--generations", "2", "--backend", "serial",
+                  "--quiet").exit_code == 0
+    shown = metapg("show", d).stdout
+    r = metapg("upgrade", d)
+    assert r.exit_code == 0 and r.stdout.startswith(f"upgraded {d}: run.sqlite")
+    assert metapg("show", d).stdout == shown
+    assert "already in the current store format" in metapg("upgrade", d).stdout
+    assert metapg("resume", d, "--generations", "3", "--backend", "serial",
+                  "--quiet").exit_code == 0
+    assert len(log_rows(d)) == 4
 
 
 @pytest.mark.parametrize("args, expected", [

@@ -3,6 +3,7 @@ prints one error line, and a read-only store still serves reports."""
 
 from __future__ import annotations
 
+import json
 import os
 import sqlite3
 from pathlib import Path
@@ -12,6 +13,7 @@ from cli_helpers import SURROGATE, one_line_error
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
+from metapg_gp.search.schema import pack, unpack
 from metapg_gp.search.store import RunStore, StoreError
 
 runner = CliRunner()
@@ -33,7 +35,12 @@ def _sql(run: Path, statement: str, *args: object) -> None:
 
 @pytest.mark.parametrize("command", ["show", "resume", "validate", "plot"])
 def test_corrupt_record_is_one_line(small_run: Path, command: str) -> None:
-    _sql(small_run, "UPDATE evaluations SET record = json_remove(record, '$.status')")
+    with sqlite3.connect(small_run / "run.sqlite") as db:  # records are packed: unpack, edit
+        for key, packed in db.execute("SELECT key, record FROM evaluations").fetchall():
+            record = json.loads(unpack(packed))
+            del record["status"]
+            db.execute("UPDATE evaluations SET record = ? WHERE key = ?",
+                       (pack(json.dumps(record), True), key))
     one_line_error(runner.invoke(app, [command, str(small_run), *(
         ["--backend", "serial"] if command in ("resume", "validate") else [])]),
         "lacks the fields")

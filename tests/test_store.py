@@ -17,7 +17,7 @@ from metapg_gp.search.cache import CachedEvaluation
 from metapg_gp.search.config import SURROGATE_EVALUATOR
 from metapg_gp.search.database import connect_sqlite
 from metapg_gp.search.keys import eval_key, graph_hash, key_fingerprint
-from metapg_gp.search.schema import FORMAT, TABLES
+from metapg_gp.search.schema import FORMAT, PACKED, PLAIN_FORMAT, TABLES, unpack
 from metapg_gp.search.store import (
     Member,
     RunStore,
@@ -63,7 +63,7 @@ def test_the_on_disk_format_and_its_keys(tmp_path) -> None:
         names = {r[0] for r in store.db.execute("SELECT name FROM sqlite_master WHERE "
                                                 "type='table'").fetchall()}
         columns = [r[1] for r in store.db.execute("PRAGMA table_info(evaluations)").fetchall()]
-        assert names == set(TABLES) and store.get_meta("format") == FORMAT == "metapg-run/1"
+        assert names == set(TABLES) and store.get_meta("format") == FORMAT == "metapg-run/2"
     assert columns == ["key", "fingerprint", "env", "seeds", "budget", "evaluator", "phase",
                        "generation", "source", "graph", "status", "scores", "per_seed",
                        "wall_time", "error", "record", "created"]
@@ -95,6 +95,72 @@ def test_evaluation_round_trip_keeps_nan_and_first_writer(tmp_path) -> None:
     assert got.record.per_seed == rec.per_seed and got.record.status is Status.OK
     assert got.graph_json == sac().to_json()
     assert store.count_evaluations() == 1 and store.get_evaluation("missing") is None
+
+
+def _fill(store: RunStore, tag: str) -> None:
+    """One evaluation and one checkpoint, with a graph, a record and an RNG state."""
+    graph = mutate(sac(), random.Random(tag)).to_json()
+    rec = EvalResult(fingerprint=tag, status=Status.OK, scores={"f_perf_adj": 0.5},
+                     per_seed={"f_perf": [0.5]}, seeds=[0], env="pendulum", budget="quick")
+    store.put_evaluation(tag, rec, graph_json=graph, env="pendulum", seeds=[0],
+                         budget="quick", evaluator="e", phase="train", generation=0,
+                         source="evaluated")
+    state = rng_state_to_json(random.Random(tag).getstate())
+    store.save_generation(store.count_evaluations(), {"population": [Member(
+        graph_json=graph, key=tag)]}, state, {"gen": 0})
+
+
+def _view(store: RunStore) -> list[object]:
+    """Everything a reader gets back from a store."""
+    gens = range((store.last_generation() or 0) + 1)
+    return ([(e.key, e.graph_json, e.record.to_dict()) for e in store.evaluations()]
+            + [(store.members(g, "population"), store.rng_state(g)) for g in gens])
+
+
+def _kinds(store: RunStore) -> set[str]:
+    return {type(v).__name__ for table, column in PACKED
+            for (v,) in store.db.execute(f"SELECT {column} FROM {table}").fetchall()}
+
+
+def test_packed_columns_plain_stores_and_upgrade(tmp_path) -> None:
+    """New stores pack graphs, records and RNG states (BLOBs); a metapg-run/1 store keeps
+    being written as text, reads the same, and `upgrade` packs it in place, smaller; imports
+    between the two formats repack each row as the importing store writes."""
+    with RunStore.create(tmp_path / "new", {}) as new:
+        _fill(new, "a")
+        assert new.packed and _kinds(new) == {"bytes"}
+    with RunStore.create(tmp_path / "old", {}) as old:
+        old.set_meta("format", PLAIN_FORMAT)
+    with RunStore.open(tmp_path / "old") as old:
+        assert not old.packed
+        for i in range(40):
+            _fill(old, f"o{i}")
+        assert _kinds(old) == {"str"}
+        with RunStore.open(tmp_path / "new", readonly=True) as other:
+            old.import_evaluations(other)
+        assert _kinds(old) == {"str"} and old.count_evaluations() == 41
+        before = _view(old)
+    with RunStore.create(tmp_path / "mix", {}) as mix:
+        with RunStore.open(tmp_path / "old", readonly=True) as other:
+            mix.import_evaluations(other)
+        assert [(e.key, e.graph_json) for e in mix.evaluations()] == [
+            (k, g) for k, g, _ in before[:41]] and _kinds(mix) == {"bytes"}
+    size = (tmp_path / "old" / "run.sqlite").stat().st_size
+    with RunStore.open(tmp_path / "old") as old:
+        assert old.upgrade() and not old.upgrade()
+        assert old.get_meta("format") == FORMAT and _kinds(old) == {"bytes"}
+        assert _view(old) == before
+        _fill(old, "after")
+        assert _kinds(old) == {"bytes"}
+    assert (tmp_path / "old" / "run.sqlite").stat().st_size < size
+    with RunStore.open(tmp_path / "new") as new:
+        new.db.execute("UPDATE graphs SET json = x'00ff'")
+        with pytest.raises(StoreError, match="corrupt.*graph.*does not unpack"):
+            list(new.evaluations())
+    with RunStore.open(tmp_path / "new") as new:
+        new.set_meta("format", "metapg-run/9")
+    with pytest.raises(StoreError, match="unsupported run store format"):
+        RunStore.open(tmp_path / "new")
 
 
 def test_generations_and_rng_state(tmp_path) -> None:
@@ -195,7 +261,7 @@ def test_worker_failure_becomes_a_record() -> None:
     store = RunStore(":memory:")
     out = CachedEvaluation(SPEC, store=store, map=broken_map)([sac()])
     assert out[0].record.status is Status.ERROR and "worker died" in out[0].record.error
-    assert json.loads(store.db.execute("SELECT record FROM evaluations").fetchone()[0])
+    assert json.loads(unpack(store.db.execute("SELECT record FROM evaluations").fetchone()[0]))
 
 
 def test_run_task_never_raises() -> None:

@@ -34,7 +34,7 @@ for _name, _command in (
         ("zoo", inspect.zoo_cmd), ("show", inspect.show_cmd), ("envs", inspect.envs_cmd),
         ("evolve", evolve.evolve_cmd), ("resume", evolve.resume_cmd),
         ("validate", evolve.validate_cmd), ("test", evolve.meta_test_cmd),
-        ("merge", evolve.merge_cmd), ("plot", inspect.plot_cmd),
+        ("merge", evolve.merge_cmd), ("upgrade", evolve.upgrade_cmd), ("plot", inspect.plot_cmd),
         ("presets", inspect.presets_cmd), ("train", train.train_cmd)):
     app.command(_name)(_command)
 for _name, _script, _doc in bench.BENCHMARKS:

@@ -1,6 +1,6 @@
 """The evolution commands of ``metapg`` (paper Sec. 4): meta-train (``evolve``, ``resume``),
-meta-validate, meta-test and merge repeats, each on a run directory. Registered on the app by
-:mod:`metapg_gp.cli`."""
+meta-validate, meta-test, merge repeats and upgrade a store, each on a run directory.
+Registered on the app by :mod:`metapg_gp.cli`."""
 
 from __future__ import annotations
 
@@ -238,3 +238,20 @@ def merge_cmd(
     path = merge(run_dirs, out)
     export_run(path)
     typer.echo(f"merged {len(run_dirs)} runs into {path}")
+
+
+@user_errors
+def upgrade_cmd(run_dir: str = typer.Argument(..., help="Run directory.")) -> None:
+    """Rewrite a run store written before format metapg-run/2 with packed (compressed) graphs,
+    records and RNG states; the run reads the same, in a smaller file. Code older than /2
+    cannot open it afterwards, so do not upgrade a store such code still resumes."""
+    from metapg_gp.search.store import FILENAME, RunStore
+
+    with RunStore.open(run_dir) as store:
+        path = store.run_dir / FILENAME
+        before = path.stat().st_size
+        if not store.upgrade():
+            typer.echo(f"{run_dir} is already in the current store format")
+            return
+    typer.echo(f"upgraded {run_dir}: {FILENAME} {before / 1024:.0f} KiB -> "
+               f"{path.stat().st_size / 1024:.0f} KiB")

@@ -1,4 +1,4 @@
-"""The run store's on-disk format (``metapg-run/1``): the tables of ``run.sqlite``.
+"""The run store's on-disk format (``metapg-run/2``): the tables of ``run.sqlite``.
 
 - ``meta``: key -> JSON value: ``format`` (:data:`FORMAT`), the run ``config``, the
   ``validation`` and ``tests`` entries of the phases, ``merged_from`` for a merge of runs, a
@@ -13,12 +13,29 @@
 - ``generations``: one row per checkpoint: the driver's ``random.Random`` state as JSON, the
   logbook row and the commit time.
 
+The three bulky JSON columns (``graphs.json``, ``evaluations.record``, ``generations.rng``)
+are *packed*: in format ``metapg-run/2`` each holds its UTF-8 JSON compressed with zlib, as a
+BLOB (:func:`pack`); in ``metapg-run/1`` they held the JSON text. A graph's JSON is ~2 KB and
+compresses ~4.5x, so a row no longer takes a page of its own (a 364-graph store's ``graphs``
+table: 1.5 MiB as text). :func:`unpack` reads either, value by value, so a store with both
+(a /2 store that imported /1 rows) reads as one. A /1 store keeps being written as /1, so
+that code older than /2 can still resume it; ``RunStore.upgrade`` packs one in place.
+
 Changing a table changes :data:`FORMAT`: stores written before must still open.
 """
 
 from __future__ import annotations
 
-FORMAT = "metapg-run/1"
+import zlib
+
+FORMAT = "metapg-run/2"
+"""The format new stores are written in."""
+
+PLAIN_FORMAT = "metapg-run/1"
+"""The format before packed columns: read, and written as it was when resumed."""
+
+PACKED = (("graphs", "json"), ("evaluations", "record"), ("generations", "rng"))
+"""The packed columns: (table, column)."""
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -40,4 +57,27 @@ CREATE TABLE IF NOT EXISTS generations (
 TABLES = ("meta", "graphs", "evaluations", "individuals", "generations")
 """Every table a complete store holds."""
 
-__all__ = ["FORMAT", "SCHEMA", "TABLES"]
+
+
+def pack(text: str | None, packed: bool) -> str | bytes | None:
+    """A packed column's stored value: zlib-compressed UTF-8 when ``packed``, else the text."""
+    if text is None or not packed:
+        return text
+    return zlib.compress(text.encode("utf-8"), 6)
+
+
+def unpack(value: str | bytes | None) -> str | None:
+    """The text of a packed column's value, packed (bytes) or plain (str).
+
+    Raises:
+        ValueError: when packed bytes do not decompress to UTF-8 (a corrupt row).
+    """
+    if value is None or isinstance(value, str):
+        return value
+    try:
+        return zlib.decompress(value).decode("utf-8")
+    except (zlib.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"a packed column does not unpack ({exc})") from None
+
+
+__all__ = ["FORMAT", "PACKED", "PLAIN_FORMAT", "SCHEMA", "TABLES", "pack", "unpack"]

@@ -31,7 +31,7 @@ from metapg_gp.errors import MetaPGError
 from metapg_gp.scoring.records import EvalResult, RecordError
 from metapg_gp.search.database import connect, use_wal
 from metapg_gp.search.keys import graph_hash
-from metapg_gp.search.schema import FORMAT, SCHEMA, TABLES
+from metapg_gp.search.schema import FORMAT, PACKED, PLAIN_FORMAT, SCHEMA, TABLES, pack, unpack
 
 FILENAME = "run.sqlite"
 
@@ -126,8 +126,11 @@ class RunStore:
             fmt = self.db.execute("SELECT value FROM meta WHERE key='format'").fetchone()
             if fmt is None and not readonly:
                 self.db.execute("INSERT INTO meta VALUES ('format', ?)", (json.dumps(FORMAT),))
-            elif fmt is not None and _loads(fmt[0], where) != FORMAT:
+            elif fmt is not None and _loads(fmt[0], where) not in (FORMAT, PLAIN_FORMAT):
                 raise StoreError(f"{where}: unsupported run store format {fmt[0]}")
+            # Whether this store writes packed columns (metapg_gp.search.schema).
+            self.packed = fmt is None or _loads(fmt[0], where) == FORMAT
+            self.db.create_function("metapg_repack", 1, self._repack, deterministic=True)
         except StoreError:
             self.db.close()
             raise
@@ -136,6 +139,16 @@ class RunStore:
             raise StoreError(f"{where} is not a MetaPG run store ({exc})") from None
 
     # ------------------------------------------------------------------ guarded access
+    def _unpack(self, value: str | bytes | None, where: str) -> str | None:
+        try:
+            return unpack(value)
+        except ValueError as exc:
+            raise StoreError(f"{self.path} is corrupt ({where}: {exc})") from None
+
+    def _repack(self, value: str | bytes | None) -> str | bytes | None:
+        """A packed column's value as this store writes it (SQL ``metapg_repack``)."""
+        return pack(unpack(value), self.packed)
+
     def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
         """Run one statement; any database error becomes one :class:`StoreError` line."""
         try:
@@ -252,14 +265,15 @@ class RunStore:
     # ------------------------------------------------------------------ evaluations
     def _put_graph(self, graph_json: str) -> str:
         h = graph_hash(graph_json)
-        self._q("INSERT OR IGNORE INTO graphs VALUES (?, ?)", (h, graph_json))
+        self._q("INSERT OR IGNORE INTO graphs VALUES (?, ?)", (h, pack(graph_json, self.packed)))
         return h
 
     def graph_json(self, h: str) -> str:
         row = self._one("SELECT json FROM graphs WHERE hash=?", (h,))
-        if row is None:
+        text = None if row is None else self._unpack(row[0], f"graph {h[:12]}")
+        if text is None:
             raise StoreError(f"{self.path}: graph {h[:12]} missing")
-        return row[0]
+        return text
 
     def put_evaluation(self, key: str, record: EvalResult, *, graph_json: str, env: str,
                        seeds: Sequence[int], budget: str, evaluator: str, phase: str,
@@ -284,13 +298,15 @@ class RunStore:
             "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (key, record.fingerprint, env, _dumps(list(seeds)), budget, evaluator, phase,
              generation, source, h, record.status.value, _dumps(record.scores),
-             _dumps(record.per_seed), record.wall_time, record.error, _dumps(record.to_dict()),
-             time.time()))
+             _dumps(record.per_seed), record.wall_time, record.error,
+             pack(_dumps(record.to_dict()), self.packed), time.time()))
 
     def _row(self, row: tuple[Any, ...]) -> StoredEval:
         key, graph, rec, phase, gen, source, created = row
         try:
-            record = EvalResult.from_dict(_loads(rec, f"{self.path}: evaluation {key[:24]}"))
+            where = f"evaluation {key[:24]}"
+            record = EvalResult.from_dict(_loads(self._unpack(rec, where),
+                                                 f"{self.path}: {where}"))
         except RecordError as exc:
             raise StoreError(f"{self.path}: evaluation {key[:24]}: {exc}") from None
         return StoredEval(key=key, record=record, graph_json=self.graph_json(graph),
@@ -324,12 +340,13 @@ class RunStore:
         self._q("ATTACH DATABASE ? AS other", (other.path,))
         try:
             with self.transaction():
-                self._q("INSERT OR IGNORE INTO graphs SELECT * FROM other.graphs")
+                self._q("INSERT OR IGNORE INTO graphs SELECT hash, metapg_repack(json) "
+                        "FROM other.graphs")
                 cur = self._q(
                     "INSERT OR IGNORE INTO evaluations SELECT key, fingerprint, env, seeds, "
                     "budget, evaluator, phase, generation, 'imported', graph, status, scores, "
-                    "per_seed, wall_time, error, record, created FROM other.evaluations "
-                    "ORDER BY rowid")
+                    "per_seed, wall_time, error, metapg_repack(record), created "
+                    "FROM other.evaluations ORDER BY rowid")
                 n = cur.rowcount
         finally:
             self._q("DETACH DATABASE other")
@@ -353,7 +370,8 @@ class RunStore:
                     self._q("INSERT INTO individuals VALUES (?, ?, ?, ?, ?)",
                             (generation, role, pos, self._put_graph(m.graph_json), m.key))
             self._q("INSERT OR REPLACE INTO generations VALUES (?, ?, ?, ?)",
-                    (generation, rng_state, json.dumps(log_record), time.time()))
+                    (generation, pack(rng_state, self.packed), json.dumps(log_record),
+                     time.time()))
 
     def transaction(self) -> _Transaction:
         return _Transaction(self)
@@ -369,7 +387,27 @@ class RunStore:
 
     def rng_state(self, generation: int) -> str | None:
         row = self._one("SELECT rng FROM generations WHERE generation=?", (generation,))
-        return None if row is None else row[0]
+        return None if row is None else self._unpack(row[0], f"generation {generation}")
+
+    def upgrade(self) -> bool:
+        """Rewrite a ``metapg-run/1`` store as ``metapg-run/2`` in place: pack its bulky
+        columns in one transaction, then ``VACUUM`` so the file shrinks. Code older than /2
+        refuses the store afterwards (unsupported format), so do not upgrade a store that such
+        code still resumes. Returns False when the store was already packed.
+        """
+        if self.packed:
+            return False
+        self.packed = True
+        try:
+            with self.transaction():
+                for table, column in PACKED:
+                    self._q(f"UPDATE {table} SET {column} = metapg_repack({column})")
+                self.set_meta("format", FORMAT)
+        except StoreError:
+            self.packed = False
+            raise
+        self._q("VACUUM")
+        return True
 
     def logbook(self) -> list[dict[str, Any]]:
         rows = self._all("SELECT logbook FROM generations ORDER BY generation")
