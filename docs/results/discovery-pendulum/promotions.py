@@ -1,6 +1,6 @@
-"""The discovery run's promotions: each candidate that reached rung 2, its S_train score on
-rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same budget), and its formula's diff
-against warm-start SAC.
+"""The discovery run's promotions: the hurdle's scores (rung 0), each candidate that reached
+rung 2, its S_train score on rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same
+budget), and its formula's diff against warm-start SAC.
 
 Run (read-only on the store; safe while the run goes on):
     python docs/results/discovery-pendulum/promotions.py docs/results/discovery-pendulum/run
@@ -13,21 +13,41 @@ import sys
 from metapg_gp.formulas import diff, format_diff
 from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.genome.graph import LossGraph
+from metapg_gp.scoring.budgets import get_budget
 from metapg_gp.search.ladder import RUNG_LABEL
 from metapg_gp.search.store import RunStore
 from metapg_gp.status import Status
 from metapg_gp.zoo import sac
 
 
+def hurdle_lines(scores: list[float], threshold: float) -> list[str]:
+    """The hurdle's normalized returns, below and at or above its threshold (range, median)."""
+    out = []
+    for name, part in (("below", [x for x in scores if x < threshold]),
+                       ("at or above", [x for x in scores if x >= threshold])):
+        part.sort()
+        span = (f"in [{part[0]:.3f}, {part[-1]:.3f}], median {part[len(part) // 2]:.3f}"
+                if part else "")
+        out.append(f"  {name} {threshold}: {len(part)} {span}")
+    return out
+
+
 def main(run_dir: str) -> None:
     scores: dict[str, dict[int, dict[str, float]]] = {}  # fingerprint -> rung -> scores
     graphs: dict[str, str] = {}
+    hurdle: list[float] = []
     with RunStore.open(run_dir, readonly=True) as store:
         for stored in store.evaluations("train"):
             rec, rung = stored.record, stored.record.extra.get(RUNG_LABEL)
+            if isinstance(rec.extra.get("hurdle_f_perf"), float):
+                hurdle.append(rec.extra["hurdle_f_perf"])
             if rec.status is Status.OK and rec.fingerprint and rung in (1, 2):
                 scores.setdefault(rec.fingerprint, {})[rung] = rec.scores
                 graphs[rec.fingerprint] = stored.graph_json
+    threshold = get_budget("paper").hurdle.threshold  # type: ignore[union-attr]
+    print(f"hurdle (rung 0: the paper hurdle's normalized return; a random policy scores "
+          f"~0.40): {len(hurdle)} candidates")
+    print("\n".join(hurdle_lines(hurdle, threshold)) + "\n")
     warm = fingerprint(sac()).digest
     top = [fp for fp, by in scores.items() if 2 in by and 1 in by]
     print(f"rung 1 (3 seeds): {len(scores)} candidates; promoted to rung 2 (10 seeds): "
