@@ -1,6 +1,8 @@
 """The discovery run's promotions: the hurdle's scores (rung 0), each candidate that reached
 rung 2, its S_train score on rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same
-budget), and its formula's diff against warm-start SAC.
+budget), its seed-paired difference from warm-start SAC on rung 2 (per-seed f_perf and f_gen,
+the same 10 seeds; t-interval and verdict of ``metapg_gp.scoring.stats``), and its formula's
+diff against SAC.
 
 Run (read-only on the store; safe while the run goes on):
     python docs/results/discovery-pendulum/promotions.py docs/results/discovery-pendulum/run
@@ -14,6 +16,7 @@ from metapg_gp.formulas import diff, format_diff
 from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.budgets import get_budget
+from metapg_gp.scoring.stats import paired_difference, verdict
 from metapg_gp.search.ladder import RUNG_LABEL
 from metapg_gp.search.store import RunStore
 from metapg_gp.status import Status
@@ -34,6 +37,7 @@ def hurdle_lines(scores: list[float], threshold: float) -> list[str]:
 
 def main(run_dir: str) -> None:
     scores: dict[str, dict[int, dict[str, float]]] = {}  # fingerprint -> rung -> scores
+    per_seed: dict[str, dict[str, list[float]]] = {}  # fingerprint -> rung 2's per-seed scores
     graphs: dict[str, str] = {}
     hurdle: list[float] = []
     with RunStore.open(run_dir, readonly=True) as store:
@@ -43,6 +47,8 @@ def main(run_dir: str) -> None:
                 hurdle.append(rec.extra["hurdle_f_perf"])
             if rec.status is Status.OK and rec.fingerprint and rung in (1, 2):
                 scores.setdefault(rec.fingerprint, {})[rung] = rec.scores
+                if rung == 2:
+                    per_seed[rec.fingerprint] = rec.per_seed
                 graphs[rec.fingerprint] = stored.graph_json
     threshold = get_budget("paper").hurdle.threshold  # type: ignore[union-attr]
     print(f"hurdle (rung 0: the paper hurdle's normalized return; a random policy scores "
@@ -58,6 +64,23 @@ def main(run_dir: str) -> None:
         print(f"{fp[:10]}   {a['f_perf_adj']:.3f} -> {b['f_perf_adj']:.3f}            "
               f"{a['f_gen_adj']:.3f} -> {b['f_gen_adj']:.3f}"
               + ("   warm start" if fp == warm else ""))
+    print("\nrung 2, seed-paired against SAC (10 seeds; mean [95% t-interval], verdict):")
+    print("fingerprint  delta f_perf                       delta f_gen")
+    halves = []
+    for fp in top:
+        if fp == warm or warm not in per_seed:
+            continue
+        cells = []
+        for key in ("f_perf", "f_gen"):
+            d = paired_difference(per_seed[fp][key], per_seed[warm][key])
+            halves.append((key, (d.high - d.low) / 2))
+            cells.append(f"{d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}] {verdict(d):<18}")
+        print(f"{fp[:10]}   " + " ".join(cells))
+    for key in ("f_perf", "f_gen"):
+        h = sorted(x for k, x in halves if k == key)
+        if h:
+            print(f"median half-width of the {key} interval: {h[len(h) // 2]:.3f} (a loss must "
+                  f"beat SAC by about this much on 10 seeds for the difference to hold)")
     for fp in top:
         if fp != warm:
             graph = LossGraph.from_json(graphs[fp])
