@@ -7,6 +7,7 @@ drop that flag to run the same checks with the real ``metapg_gp.scoring.evaluate
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
@@ -91,27 +92,19 @@ def test_presets_and_merge(quick_run: Path, tmp_path: Path) -> None:
     assert metapg("show", tmp_path / "merged").exit_code == 0
 
 
-def _as_plain_store(run_dir: Path) -> None:
-    """Rewrite a run's store as format metapg-run/1 wrote it (JSON text, no packing)."""
-    from metapg_gp.search.schema import PACKED, PLAIN_FORMAT
-    from metapg_gp.search.store import RunStore
-
-    with RunStore.open(run_dir) as store:
-        store.packed = False
-        for table, column in PACKED:
-            store.db.execute(f"UPDATE {table} SET {column} = metapg_repack({column})")
-        store.set_meta("format", PLAIN_FORMAT)
-
-
-def test_upgrade_a_plain_store_and_resume_it(tmp_path: Path) -> None:
-    """A store written before metapg-run/2 resumes as it is; `upgrade` packs it, shows the
-    same run, and the run resumes on from it."""
+def test_upgrade_a_store_of_format_1_and_resume_it(tmp_path: Path) -> None:
+    """A store written by the code before metapg-run/2 (``tests/data``: a 1-generation
+    surrogate run, written at commit 57a9271) shows and resumes as it is, stays format /1
+    when resumed, and `upgrade` packs it: it shows the same run and resumes on."""
     d = tmp_path / "run"
-    assert metapg("evolve", "--generations", "1", "--population", "4", "--run-dir", d,
-                  "--backend", "serial", "--quiet", *EVALUATOR).exit_code == 0
-    _as_plain_store(d)
+    d.mkdir()
+    packed = Path(__file__).parent / "data" / "store-metapg-run-1.sqlite.gz"
+    (d / "run.sqlite").write_bytes(gzip.decompress(packed.read_bytes()))
+    assert metapg("show", d).exit_code == 0
     assert metapg("resume", d, "--generations", "2", "--backend", "serial",
                   "--quiet").exit_code == 0
+    assert read_store(d / "run.sqlite", "SELECT value FROM meta WHERE key='format'") == [
+        ('"metapg-run/1"',)]
     shown = metapg("show", d).stdout
     r = metapg("upgrade", d)
     assert r.exit_code == 0 and r.stdout.startswith(f"upgraded {d}: run.sqlite")
