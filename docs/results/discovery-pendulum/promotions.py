@@ -1,4 +1,5 @@
-"""The discovery run's promotions: the hurdle's scores (rung 0), each candidate that reached
+"""The discovery run's promotions: the population's distinct losses (fingerprints) per
+checkpoint, the hurdle's scores (rung 0), each candidate that reached
 rung 2, its S_train score on rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same
 budget), its seed-paired difference from warm-start SAC on rung 2 (per-seed f_perf and f_gen,
 the same 10 seeds; t-interval and verdict of ``metapg_gp.scoring.stats``), and its formula's
@@ -17,6 +18,7 @@ from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.budgets import get_budget
 from metapg_gp.scoring.stats import paired_difference, verdict
+from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.ladder import RUNG_LABEL
 from metapg_gp.search.store import RunStore
 from metapg_gp.status import Status
@@ -50,11 +52,17 @@ def main(run_dir: str) -> None:
                 if rung == 2:
                     per_seed[rec.fingerprint] = rec.per_seed
                 graphs[rec.fingerprint] = stored.graph_json
+        last = store.last_generation()
+        kinds = [{key_fingerprint(m.key) for m in store.members(g, "population")}
+                 for g in range(0 if last is None else last + 1)]
+    warm = fingerprint(sac()).digest
+    only_sac = sum(k == {warm} for k in kinds)
+    print(f"population: distinct fingerprints per checkpoint {[len(k) for k in kinds]}; "
+          f"warm-start SAC alone in {only_sac} of {len(kinds)} checkpoints\n")
     threshold = get_budget("paper").hurdle.threshold  # type: ignore[union-attr]
     print(f"hurdle (rung 0: the paper hurdle's normalized return; a random policy scores "
           f"~0.40): {len(hurdle)} candidates")
     print("\n".join(hurdle_lines(hurdle, threshold)) + "\n")
-    warm = fingerprint(sac()).digest
     top = [fp for fp, by in scores.items() if 2 in by and 1 in by]
     print(f"rung 1 (3 seeds): {len(scores)} candidates; promoted to rung 2 (10 seeds): "
           f"{len(top)}")
