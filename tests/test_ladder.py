@@ -26,11 +26,13 @@ from typer.testing import CliRunner
 
 from metapg_gp.cli import app
 from metapg_gp.errors import ConfigError
+from metapg_gp.genome.fingerprint import fingerprint
 from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.cache import Outcome
 from metapg_gp.search.config import SURROGATE_EVALUATOR, EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
 from metapg_gp.search.halving import LadderEvolution
+from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.ladder import (
     LADDERS,
     Ladder,
@@ -236,6 +238,22 @@ def test_a_run_keeps_rungs_apart_and_tags_every_record() -> None:
     assert sum(r["rung_evals"][3] for r in log) == len(by_rung[3])
     with pytest.raises(ConfigError, match="single-fidelity"):  # a budget's front mixes rungs
         evo.front_at(10)
+
+
+def test_a_warm_start_holds_the_population_unless_selection_is_distinct() -> None:
+    """With the paper's selection the warm start's copies reach the top rung first and keep
+    the population (a lower-rung offspring never displaces them; here no promoted mutant is
+    non-dominated by SAC): the population is SAC alone, as in the Pendulum discovery run.
+    ``distinct`` keeps one member per fingerprint, so candidates of lower rungs are parents."""
+    warm = fingerprint(sac()).digest
+    for selection, kinds in (("paper", 1), ("distinct", 8)):
+        evo = LadderEvolution(config(selection=selection, generations=4))
+        pop = evo.run().population
+        assert len({key_fingerprint(i.key) for i in pop}) == kinds == (
+            1 if selection == "paper" else len(pop))
+        strata = {evo.stratum(i) for i in pop}
+        assert (strata == {evo.rungs.top}) == (selection == "paper")
+        assert warm in {key_fingerprint(i.key) for i in pop}
 
 
 def test_without_a_ladder_nothing_changes() -> None:
