@@ -244,13 +244,16 @@ def test_a_warm_start_holds_the_population_unless_selection_is_distinct() -> Non
     """With the paper's selection the warm start's copies reach the top rung first and keep
     the population (a lower-rung offspring never displaces them; here no promoted mutant is
     non-dominated by SAC): the population is SAC alone, as in the Pendulum discovery run.
-    ``distinct`` keeps one member per fingerprint, so candidates of lower rungs are parents."""
+    ``distinct`` keeps one member per fingerprint, so candidates of lower rungs are parents.
+    The logbook's ``distinct`` counts the population's fingerprints."""
     warm = fingerprint(sac()).digest
     for selection, kinds in (("paper", 1), ("distinct", 8)):
         evo = LadderEvolution(config(selection=selection, generations=4))
-        pop = evo.run().population
+        result = evo.run()
+        pop = result.population
         assert len({key_fingerprint(i.key) for i in pop}) == kinds == (
             1 if selection == "paper" else len(pop))
+        assert list(result.logbook)[-1]["distinct"] == kinds  # the logbook counts them
         strata = {evo.stratum(i) for i in pop}
         assert (strata == {evo.rungs.top}) == (selection == "paper")
         assert warm in {key_fingerprint(i.key) for i in pop}

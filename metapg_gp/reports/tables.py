@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from metapg_gp.formulas import readable_many
+from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.ladder import RUNG_LABEL as RUNG
 from metapg_gp.search.results import RunView
 from metapg_gp.search.store import RunStore
@@ -30,7 +31,8 @@ def show_run(run_dir: str | Path) -> str:
 
 def summary(view: RunView) -> str:
     """The header line: generation, evaluations, cache hits, hurdle rejections, CPU time and
-    the rates derived from them (from the run's logbook)."""
+    the rates derived from them (from the run's logbook), and the population's size and
+    distinct losses (fingerprints) at the last checkpoint."""
     c = view.config
     log = view.store.logbook()
     hits = sum(_num(r, "cache_hits") for r in log)
@@ -43,10 +45,14 @@ def summary(view: RunView) -> str:
     hv = next((r["hypervolume"] for r in reversed(log)
                if isinstance(r.get("hypervolume"), (int, float))), None)
     hv_text = "" if hv is None else f"  hypervolume {hv:.4f} (reference 0 per objective)"
+    pop = view.evo.population
+    distinct = len({key_fingerprint(ind.key) for ind in pop})
     return (f"run {view.store.run_dir}  env {c.env}  preset {c.preset or '-'}  schedule "
             f"{c.schedule}  generation {view.evo.generation}  evaluations "
             f"{view.evo.evaluations}  cache hits {hits:.0f}  hurdle rejections {hurdle:.0f}  "
-            f"CPU {cpu_s:.0f} s" + rates + hv_text)
+            f"CPU {cpu_s:.0f} s" + rates + hv_text
+            + f"  population {len(pop)} ({distinct} distinct "
+            f"{'loss' if distinct == 1 else 'losses'})")
 
 
 def rung_summary(log: Sequence[Mapping[str, Any]]) -> str:

@@ -15,7 +15,9 @@ from metapg_gp.search.cache import Outcome
 from metapg_gp.search.store import StoreError
 
 LOG_COUNTS = ("gen", "evals", "cache_hits", "invalid", "hurdle", "failed", "cpu_s",
-              "total_evals", "front", "hypervolume", "wall_s", "utilization")
+              "total_evals", "distinct", "front", "hypervolume", "wall_s", "utilization")
+"""Logbook fields of every run; ``distinct`` is the number of different losses (fingerprints)
+in the population at the row's end (runs before it lack it)."""
 RUNG_COUNTS = ("rung_evals", "rung_cpu_s")
 """Logbook fields of a run with a fidelity ladder: lists indexed by rung (0: the hurdle)."""
 

@@ -309,6 +309,7 @@ class Evolution:
         record = {"gen": self.generation, "evals": c.evals, "cache_hits": c.cache_hits,
                   "invalid": c.invalid, "hurdle": c.hurdle, "failed": c.failed,
                   "cpu_s": round(c.cpu_s, 3), "total_evals": self.evaluations,
+                  "distinct": len({key_fingerprint(ind.key) for ind in self.population}),
                   "front": len(self.front), "hypervolume": round(self.front_hypervolume(), 6),
                   "wall_s": round(wall, 3),
                   "utilization": round(utilization(c.busy, row_start, self._row_start,
