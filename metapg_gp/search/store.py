@@ -123,13 +123,14 @@ class RunStore:
             elif not set(TABLES) <= names:
                 raise StoreError(f"{where} is not a complete MetaPG run store (tables "
                                  f"{sorted(set(TABLES) - names)} missing)")
-            fmt = self.db.execute("SELECT value FROM meta WHERE key='format'").fetchone()
-            if fmt is None and not readonly:
+            row = self.db.execute("SELECT value FROM meta WHERE key='format'").fetchone()
+            fmt = FORMAT if row is None else _loads(row[0], where)
+            if row is None and not readonly:
                 self.db.execute("INSERT INTO meta VALUES ('format', ?)", (json.dumps(FORMAT),))
-            elif fmt is not None and _loads(fmt[0], where) not in (FORMAT, PLAIN_FORMAT):
-                raise StoreError(f"{where}: unsupported run store format {fmt[0]}")
+            elif fmt not in (FORMAT, PLAIN_FORMAT):
+                raise StoreError(f"{where}: unsupported run store format {row[0]}")
             # Whether this store writes packed columns (metapg_gp.search.schema).
-            self.packed = fmt is None or _loads(fmt[0], where) == FORMAT
+            self.packed = fmt == FORMAT
             self.db.create_function("metapg_repack", 1, self._repack, deterministic=True)
         except StoreError:
             self.db.close()
