@@ -19,10 +19,12 @@ import math
 import time
 import traceback
 from collections.abc import Mapping, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
 
+from metapg_gp import __version__
 from metapg_gp.envs import get_env
 from metapg_gp.envs.grid import evaluate_policy_grid
 from metapg_gp.envs.spec import EnvSpec
@@ -56,11 +58,15 @@ class _CPUDeadline:
     def __init__(self, limit_s: float | None) -> None:
         self.limit_s = limit_s
         self.start = time.process_time()
+        self.before = 0.0  # CPU seconds spent before a checkpoint this run resumed from
+
+    def used(self) -> float:
+        return time.process_time() - self.start + self.before
 
     def check(self, done: int, total: int) -> None:
         if self.limit_s is None or done >= total:
             return
-        used = time.process_time() - self.start
+        used = self.used()
         if used > self.limit_s:
             raise _EvaluationError(Status.TIMED_OUT,
                                    f"CPU budget exceeded: {used:.0f} CPU-s after {done} of "
@@ -69,8 +75,12 @@ class _CPUDeadline:
 
 def _train_graph(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes: int,
                  hp: SACHyperparams, device: str, deadline: _CPUDeadline, engine: str,
-                 threads: int | None) -> Any:
-    """Train all seeds; raises _EvaluationError for non-finite seeds or a spent CPU limit."""
+                 threads: int | None, checkpoint: _Checkpoint | None = None) -> Any:
+    """Train all seeds; raises _EvaluationError for non-finite seeds or a spent CPU limit.
+
+    With ``checkpoint``, lockstep training starts from its file when it holds this run and
+    saves itself there after every chunk but the last (:mod:`metapg_gp.train.checkpoint`).
+    """
     if engine == "sb3":
         from metapg_gp.train.baselines import train_sb3
 
@@ -81,22 +91,73 @@ def _train_graph(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes
     from metapg_gp.train.lockstep import LockstepTrainer
 
     total = episodes * spec.episode_length
-    trainer = LockstepTrainer(graph, lambda s: spec.make(seed=s), seeds, hp, device=device,
-                              threads=threads, buffer_capacity=min(hp.buffer_size, total))
-    try:
+    resumed = checkpoint.load() if checkpoint is not None else None
+    if resumed is not None:
+        trainer, meta = resumed
+        done, deadline.before = int(meta["done"]), float(meta["cpu_s"])
+        assert checkpoint is not None
+        checkpoint.resumed_at = done
+    else:
+        trainer = LockstepTrainer(graph, partial(_make_env, spec), seeds, hp, device=device,
+                                  threads=threads, buffer_capacity=min(hp.buffer_size, total))
         done = 0
+    try:
         chunk = max(1, math.ceil(total / TRAIN_CHUNKS))
         while done < total:
-            step = min(chunk, total - done)
+            step = min(chunk - done % chunk, total - done)  # chunk boundaries, resumed or not
             result = trainer.train(step)
             done += step
             if any(s is not Status.OK for s in result.status):
                 bad = [m for m in result.messages if m]
                 raise _EvaluationError(Status.NONFINITE, bad[0] if bad else "non-finite training")
             deadline.check(done, total)
+            if checkpoint is not None and done < total:
+                checkpoint.save(trainer, done, deadline.used())
         return result
     finally:
         trainer.close()
+
+
+def _make_env(spec: EnvSpec, seed: int) -> Any:
+    return spec.make(seed=seed)  # a module function: vector envs keep it, checkpoints pickle it
+
+
+class _Checkpoint:
+    """Where one evaluation's training checkpoints itself, and what it must match."""
+
+    def __init__(self, path: str, identity: dict[str, Any]) -> None:
+        self.path, self.identity = path, identity
+        self.resumed_at: int | None = None
+        self.off: str | None = None  # why saving stopped (an env that does not pickle)
+
+    def load(self) -> Any:
+        from metapg_gp.train import checkpoint
+
+        return checkpoint.load(self.path, self.identity)
+
+    def save(self, trainer: Any, done: int, cpu_s: float) -> None:
+        from metapg_gp.train import checkpoint
+
+        if self.off is not None:
+            return
+        try:
+            checkpoint.save(trainer, self.path, self.identity, {"done": done, "cpu_s": cpu_s})
+        except Exception as exc:  # noqa: BLE001 - train on without checkpoints
+            self.off = f"{type(exc).__name__}: {exc}"
+
+    def remove(self) -> None:
+        from metapg_gp.train import checkpoint
+
+        checkpoint.remove(self.path)
+
+    def notes(self) -> dict[str, Any]:
+        """What the record says about checkpointing (nothing when it changed nothing)."""
+        out: dict[str, Any] = {}
+        if self.resumed_at is not None:
+            out["resumed_at_step"] = self.resumed_at
+        if self.off is not None:
+            out["checkpoint_off"] = self.off
+        return out
 
 
 def _normalized_grid(policy: Any, spec: EnvSpec, configs: list[dict[str, float]],
@@ -174,7 +235,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
              threads: int | None = runtime.DEFAULT_THREADS,
              hyperparams: Mapping[str, Any] | None = None, algorithm: str = "graph",
              hurdle_env: str | None = None, task: str | None = None,
-             fingerprint: str | None = None) -> EvalResult:
+             fingerprint: str | None = None, checkpoint: str | None = None) -> EvalResult:
     """Train on ``env`` with every seed and score the policies; never raises.
 
     Args:
@@ -197,6 +258,12 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         task: Task variant of the env (None: its default).
         fingerprint: The graph's fingerprint digest when already computed (the run store's
             driver passes it, so the graph is not hashed twice).
+        checkpoint: A file where lockstep training saves itself after every
+            1/:data:`TRAIN_CHUNKS` of its steps and resumes from when it holds this same
+            evaluation (the run store's driver passes one per evaluation key); deleted when
+            training ends. A resumed evaluation gives the record of an uninterrupted one
+            (``cpu_s`` counts both parts) with ``extra["resumed_at_step"]``; an env that does
+            not pickle trains on without checkpoints (``extra["checkpoint_off"]``).
 
     Returns:
         The record: scores ``f_perf``, ``f_gen``, their stds, ``f_perf_adj``, ``f_gen_adj``
@@ -222,6 +289,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         extra: dict[str, Any] = {"budget": plan.describe(spec), "protocol": spec.protocol,
                                  "hyperparams": hp.to_dict(), "algorithm": algorithm}
         deadline = _CPUDeadline(plan.cpu_limit_s(spec, len(seeds)))
+        saver: _Checkpoint | None = None
         if algorithm == "graph":
             graph = get_loss(graph)
             if digest is None:
@@ -238,8 +306,22 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
                         Status.HURDLE_FAILED, f"hurdle {hurdle_env or plan.hurdle.env}: "
                                               f"normalized return {score:.3f} < "
                                               f"{plan.hurdle.threshold}")
-            run = _train_graph(graph, spec, seeds, plan.episodes(spec), hp, device, deadline,
-                               engine, threads)
+            if checkpoint is not None and engine == "lockstep":
+                saver = _Checkpoint(str(checkpoint), {
+                    "metapg": __version__, "fingerprint": digest, "env": str(env),
+                    "task": task, "protocol": spec.protocol, "seeds": list(seeds),
+                    "budget": plan.name, "hyperparams": hp.to_dict(),
+                    "episodes": plan.episodes(spec), "device": str(device)})
+            try:
+                run = _train_graph(graph, spec, seeds, plan.episodes(spec), hp, device,
+                                   deadline, engine, threads, saver)
+            except Exception:  # training ended (an interrupt keeps the checkpoint)
+                if saver is not None:
+                    saver.remove()
+                raise
+            if saver is not None:
+                saver.remove()
+                extra.update(saver.notes())
         else:
             from metapg_gp.train.baselines import BASELINES, train_sb3
 
@@ -253,7 +335,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         with runtime.torch_threads(threads):
             scores, per_seed, more = _score(run, spec, seeds, plan, kappa, reference_std)
         extra.update(more)
-        extra["cpu_s"] = time.process_time() - cpu0
+        extra["cpu_s"] = time.process_time() - cpu0 + deadline.before
         return EvalResult(fingerprint=digest, status=Status.OK, scores=scores,
                           per_seed=per_seed, extra=extra,
                           wall_time=time.monotonic() - start, **record)

@@ -144,7 +144,8 @@ class CachedEvaluation:
         hit = self._lookup(key, generation, s)
         if hit is not None:
             return hit
-        return Pending(key=key, graph=graph, spec=s, task=s.task(graph.to_json(), fp.digest),
+        return Pending(key=key, graph=graph, spec=s,
+                       task=s.task(graph.to_json(), fp.digest, self.store.checkpoint_path(key)),
                        generation=generation)
 
     def commit(self, pending: Pending, record: EvalResult) -> Outcome:

@@ -18,6 +18,7 @@ by commands that write.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sqlite3
@@ -34,6 +35,7 @@ from metapg_gp.search.keys import graph_hash
 from metapg_gp.search.schema import FORMAT, PACKED, PLAIN_FORMAT, SCHEMA, TABLES, pack, unpack
 
 FILENAME = "run.sqlite"
+CHECKPOINTS = "checkpoints"  # training checkpoints beside the store (scratch, git-ignored)
 
 
 class StoreError(MetaPGError, ValueError):
@@ -174,6 +176,16 @@ class RunStore:
             return self._q(sql, args).fetchone()
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path} is corrupt ({exc})") from None
+
+    def checkpoint_path(self, key: str) -> str | None:
+        """The scratch file where the evaluation of ``key`` checkpoints its training
+        (``checkpoints/`` beside the database; :mod:`metapg_gp.train.checkpoint`), so a killed
+        run resumes a long training where it stopped; None for a store in memory or opened
+        read-only."""
+        if self.readonly or self.path == ":memory:" or self.path.startswith("file:"):
+            return None
+        name = hashlib.sha256(key.encode()).hexdigest()[:32]
+        return str(Path(self.path).parent / CHECKPOINTS / f"{name}.pt")
 
     # ------------------------------------------------------------------ opening
     @classmethod

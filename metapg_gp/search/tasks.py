@@ -49,6 +49,9 @@ class EvalTask:
         options: Keyword arguments for the evaluator (kappa, hurdle, device, ...).
         fingerprint: The graph's fingerprint digest when the driver already computed it
             (passed on as ``fingerprint=`` to evaluators that take it).
+        checkpoint: A scratch file where the evaluation may checkpoint its training and resume
+            from after a kill (passed on as ``checkpoint=`` to evaluators that take it; the
+            run store's driver names one per evaluation key beside the store).
     """
 
     graph_json: str
@@ -58,6 +61,7 @@ class EvalTask:
     evaluator: str = DEFAULT_EVALUATOR
     options: dict[str, Any] = field(default_factory=dict)
     fingerprint: str | None = None
+    checkpoint: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,12 +101,14 @@ class EvalSpec:
         """The stability penalty of the phase (the failure floor of its records)."""
         return float(self.options.get("kappa", 1.0))
 
-    def task(self, graph_json: str, digest: str | None = None) -> EvalTask:
+    def task(self, graph_json: str, digest: str | None = None,
+             checkpoint: str | None = None) -> EvalTask:
         """The task evaluating ``graph_json`` (with its already computed fingerprint
-        ``digest``, so the worker does not hash the graph again)."""
+        ``digest``, so the worker does not hash the graph again, and its ``checkpoint``
+        file)."""
         return EvalTask(graph_json=graph_json, env=self.env, seeds=self.seeds,
                         budget=self.budget, evaluator=self.evaluator, options=dict(self.options),
-                        fingerprint=digest)
+                        fingerprint=digest, checkpoint=checkpoint)
 
 
 @cache
@@ -125,9 +131,10 @@ def load_evaluator(path: str) -> Callable[..., EvalResult]:
 
 
 @cache
-def _takes_fingerprint(path: str) -> bool:
+def _takes(path: str, name: str) -> bool:
+    """Whether the evaluator at ``path`` has a parameter ``name``."""
     try:
-        return "fingerprint" in inspect.signature(load_evaluator(path)).parameters
+        return name in inspect.signature(load_evaluator(path)).parameters
     except (TypeError, ValueError):
         return False
 
@@ -142,8 +149,10 @@ def run_task(task: EvalTask) -> EvalResult:
     try:
         graph = LossGraph.from_json(task.graph_json)
         options = dict(task.options)
-        if task.fingerprint is not None and _takes_fingerprint(task.evaluator):
+        if task.fingerprint is not None and _takes(task.evaluator, "fingerprint"):
             options["fingerprint"] = task.fingerprint
+        if task.checkpoint is not None and _takes(task.evaluator, "checkpoint"):
+            options["checkpoint"] = task.checkpoint
         record = load_evaluator(task.evaluator)(graph, task.env, list(task.seeds), task.budget,
                                                 **options)
         if not isinstance(record, EvalResult):

@@ -13,6 +13,7 @@ of every batched matmul and elementwise kernel and are not affected.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -63,6 +64,11 @@ class LockstepLearner:
         self.updates = 0
         self.last_entropy: Tensor | None = None
         self.last_grad_norm: Tensor | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the compiled loss (a closure; the owner compiles it again and sets
+        :attr:`loss` after unpickling, see :mod:`metapg_gp.train.checkpoint`)."""
+        return {k: v for k, v in self.__dict__.items() if k != "loss"}
 
     # ------------------------------------------------------------------ update
     def update(self, batch: LossInputs, noise: Tensor,

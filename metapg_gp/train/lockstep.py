@@ -38,6 +38,12 @@ Every ``log_every`` updates each seed logs its policy entropy and actor gradient
 paper's analysis figure, Sec. 4.3), defined as :class:`~metapg_gp.train.sb3.EvolvedSAC` logs
 them, with a private per-seed generator, so logging changes no training stream.
 
+**Checkpoints.** A trainer pickles whole (networks, Adam moments, replay buffers, every random
+stream, the environments and the training curves; the compiled loss is compiled again from
+the graph), so training stopped after ``train(k)`` and continued from the pickle with
+``train(n - k)`` gives the same run as ``train(n)``, bit for bit
+(:mod:`metapg_gp.train.checkpoint`).
+
 A seed whose loss (or, checked every ``check_every`` updates and at the end, a parameter)
 becomes non-finite is frozen with status ``"nonfinite"``; the others train on.
 """
@@ -186,7 +192,8 @@ class LockstepTrainer:
         if not seeds:
             raise ValueError("LockstepTrainer needs at least one seed")
         self.hp = hyperparams or SACHyperparams()
-        self.loss = compile_graph(get_loss(graph))
+        self.graph = get_loss(graph)
+        self.loss = compile_graph(self.graph)
         self.seeds = tuple(int(s) for s in seeds)
         self.device = torch.device(device)
         if envs_per_seed is None and self.hp.envs_per_seed != 1:
@@ -229,6 +236,16 @@ class LockstepTrainer:
         self._target_steps = 0
         self.updates = 0
         self.wall_time_s = 0.0
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict[str, object]:
+        """The whole training state but the compiled loss, which :meth:`__setstate__`
+        compiles again from :attr:`graph` (see :mod:`metapg_gp.train.checkpoint`)."""
+        return {k: v for k, v in self.__dict__.items() if k != "loss"}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self.loss = self.learner.loss = compile_graph(self.graph)
 
     # ------------------------------------------------------------------ running
     @contextlib.contextmanager

@@ -15,6 +15,7 @@ later episodes continue each sub-env's own generator. With E = 1 the env resets 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
@@ -53,8 +54,13 @@ def vectorize(make_env: Callable[[int], Any], seed: int, n: int | None) -> Any:
         return env
     if n is None or n == 1:
         return env
-    fns = [lambda: env] + [lambda: make_env(seed)] * (n - 1)
+    # partials rather than lambdas: the vector env keeps them, and a checkpoint pickles it
+    fns = [partial(_given, env)] + [partial(make_env, seed)] * (n - 1)
     return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def _given(env: Any) -> Any:
+    return env
 
 
 class SeedEnvs:
