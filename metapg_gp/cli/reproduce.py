@@ -57,6 +57,10 @@ def scores_cmd(
     out: str = typer.Option(None, "--out", help="Where tables and figures go (default: the "
                                                 "run directory, or the cells file's folder)."),
     from_cells: str = typer.Option(None, "--from-cells", help=_FROM_CELLS_HELP),
+    seed_groups: int = typer.Option(
+        1, "--seed-groups", help="Train each row not yet stored as this many lockstep groups "
+                                 "of seeds, each kept when it finishes and run in parallel "
+                                 "on the workers (default 1: all seeds in one process)."),
 ) -> None:
     """The paper's comparison table for ENV: ours (mean with its 95 % t-interval over seeds,
     std, adjusted score) beside the paper's numbers, each row against warm-start SAC paired by
@@ -102,7 +106,7 @@ def scores_cmd(
     dest = Path(out) if out else run
     with make_backend(backend, workers=workers, address=address) as be, \
             Reproduction(run, env, default_seeds(seeds), budget=budget, protocol=protocol,
-                         backend=be) as repro:
+                         backend=be, seed_groups=seed_groups) as repro:
         typer.echo(f"{len(chosen)} rows on {env}, seeds {list(repro.seeds)}, budget {budget}, "
                    f"protocol {repro.protocol}; cells in {run}", err=True)
         outcomes = repro.run(chosen, on_item=progress_printer(env))
@@ -122,7 +126,10 @@ def _write_scores(table: Sequence[Cell], env: str, first: EvalResult, dest: Path
     lines = rp.table_rows(table)
     notes = [*rp.table_notes(first.seeds, first.kappa),
              f"budget {first.budget}, protocol {first.protocol}",
-             *[f"{c.row.key}: {c.row.note}" for c in table if c.row.note], *extra_notes,
+             *[f"{c.row.key}: {c.row.note}" for c in table if c.row.note],
+             *[f"{c.row.key}: trained as {len(g)} lockstep groups of seeds {g}, each in its "
+               "own process, scores over all seeds (every other row: all seeds in one process)"
+               for c in table if (g := c.record.extra.get("seed_groups"))], *extra_notes,
              f"command: {command_line()}"]
     title = f"{env}: ours against the paper"
     paths = write_table(lines, dest, f"{env}-scores", title, notes) + (written or [])

@@ -23,7 +23,7 @@ protocol of an env, beside a do-nothing policy's scores under the same protocol.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -143,12 +143,21 @@ class Reproduction:
         kappa: Stability penalty of Eq. 3.
         backend: Where cells are evaluated.
         task: Task variant of the env (None: its default).
+        seed_groups: Train each row not yet in the store as this many lockstep groups of
+            consecutive seeds, each its own evaluation, run in parallel and kept as it
+            finishes, the row's record merged from theirs
+            (:mod:`metapg_gp.scoring.groups`); 1 (default): all seeds in one process.
     """
 
     def __init__(self, run_dir: str | Path, env: str, seeds: Sequence[int], *,
                  budget: str = "paper", protocol: str | None = None, kappa: float = 1.0,
-                 backend: Backend | None = None, task: str | None = None) -> None:
+                 backend: Backend | None = None, task: str | None = None,
+                 seed_groups: int = 1) -> None:
         from metapg_gp.scoring.budgets import get_budget
+        from metapg_gp.scoring.groups import split_seeds
+
+        split_seeds(seeds, seed_groups)  # one clear error for a bad count, before any store
+        self.seed_groups = seed_groups
 
         spec = get_budget(budget).spec(env, task=task, protocol=protocol)
         self.env, self.seeds, self.budget, self.kappa = env, tuple(seeds), budget, kappa
@@ -198,7 +207,40 @@ class Reproduction:
             return []
         specs = list(specs) if specs is not None else [self.spec(r) for r in rows]
         engine = CachedEvaluation(specs[0], store=self.store, map=self.backend.map)
-        return engine([get_loss(r.loss) for r in rows], specs=specs, on_item=on_item)
+        graphs = [get_loss(r.loss) for r in rows]
+        if self.seed_groups == 1:
+            return engine(graphs, specs=specs, on_item=on_item)
+        return self._run_grouped(engine, graphs, specs, on_item)
+
+    def _run_grouped(self, engine: CachedEvaluation, graphs: Sequence[Any],
+                     specs: Sequence[EvalSpec],
+                     on_item: Callable[[Outcome], None] | None) -> list[Outcome]:
+        """:meth:`run` with seed groups: a row already stored with all its seeds is read as
+        it is; the others' groups go to the backend in one batch and are merged per row."""
+        from metapg_gp.scoring.groups import merge_seed_groups, split_seeds
+
+        out: list[Outcome | None] = [None] * len(graphs)
+        todo: list[int] = []
+        for i, (graph, spec) in enumerate(zip(graphs, specs, strict=True)):
+            known = engine.prepare(graph, generation=0, spec=spec)
+            if isinstance(known, Outcome):
+                out[i] = known
+                if on_item is not None:
+                    on_item(known)
+            else:
+                todo.append(i)
+        parts = {i: [replace(specs[i], seeds=g)
+                     for g in split_seeds(specs[i].seeds, self.seed_groups)] for i in todo}
+        flat = [(i, p) for i in todo for p in parts[i]]
+        done = engine([graphs[i] for i, _ in flat], specs=[p for _, p in flat])
+        for i in todo:
+            mine = [o for (j, _), o in zip(flat, done, strict=True) if j == i]
+            record = merge_seed_groups([o.record for o in mine], specs[i].kappa)
+            source = "evaluated" if any(o.source == "evaluated" for o in mine) else "cache"
+            out[i] = Outcome(" + ".join(o.key for o in mine), record, source)
+            if on_item is not None:
+                on_item(out[i])
+        return [o for o in out if o is not None]
 
 
 @dataclass(frozen=True)

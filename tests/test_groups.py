@@ -1,0 +1,105 @@
+"""Seed groups: the split, the merged record (scores over all seeds, per-seed values kept
+exactly, failures named), and ``metapg reproduce --seed-groups`` end to end: a row stored
+with all its seeds is reused, the others train as groups kept in the store one by one."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from metapg_gp.errors import ConfigError
+from metapg_gp.scoring import fitness
+from metapg_gp.scoring.budgets import Budget
+from metapg_gp.scoring.evaluate import evaluate
+from metapg_gp.scoring.groups import merge_seed_groups, split_seeds
+from metapg_gp.scoring.records import EvalResult
+from metapg_gp.status import Status
+
+TINY = Budget(name="tiny-groups", train_episodes={"pendulum": 2}, eval_episodes=1,
+              hyperparams={"hidden": (16, 16), "learning_starts": 200},
+              protocols={"pendulum": "train200-eval200"})
+
+
+def test_split_is_consecutive_and_as_equal_as_possible() -> None:
+    assert split_seeds(range(10), 4) == [(0, 1, 2), (3, 4, 5), (6, 7), (8, 9)]
+    assert split_seeds([5, 6], 1) == [(5, 6)] and split_seeds([5, 6], 2) == [(5,), (6,)]
+    for bad in (0, 3):
+        with pytest.raises(ConfigError, match="--seed-groups must be between 1 and"):
+            split_seeds([5, 6], bad)
+
+
+def test_merged_record_is_the_groups_side_by_side() -> None:
+    a = evaluate("sac", "pendulum", [0], TINY, hurdle=False)
+    b = evaluate("sac", "pendulum", [1, 2], TINY, hurdle=False)
+    m = merge_seed_groups([a, b], kappa=1.0)
+    assert m.status is Status.OK and m.seeds == [0, 1, 2]
+    assert m.per_seed["f_perf"] == a.per_seed["f_perf"] + b.per_seed["f_perf"]
+    assert m.scores == fitness.summarize(m.per_seed["f_perf"], m.per_seed["f_gen"], kappa=1.0)
+    assert m.extra["seed_groups"] == [[0], [1, 2]]
+    assert m.extra["curves"] == a.extra["curves"] + b.extra["curves"]
+    assert m.extra["cpu_s"] == pytest.approx(a.extra["cpu_s"] + b.extra["cpu_s"])
+    for param, pc in m.extra["per_config"].items():
+        rows = a.extra["per_config"][param]["per_seed"] + b.extra["per_config"][param]["per_seed"]
+        assert pc["per_seed"] == rows
+        np.testing.assert_allclose(pc["mean"], np.mean(rows, axis=0))
+    ent = m.extra["diagnostics"]["entropy"]
+    assert len(ent) == 3 and ent[0] == a.extra["diagnostics"]["entropy"][0]
+    json.dumps(m.extra)  # stays JSON-able (the store keeps it)
+
+
+def test_a_failed_group_fails_the_row_and_says_which() -> None:
+    ok = EvalResult(fingerprint="f", status=Status.OK, scores={"f_perf": 1.0},
+                    per_seed={"f_perf": [1.0], "f_gen": [1.0]}, seeds=[0], env="pendulum")
+    bad = EvalResult.failure(Status.NONFINITE, "loss became nan", fingerprint="f", seeds=[1],
+                             env="pendulum")
+    m = merge_seed_groups([ok, bad], kappa=1.0)
+    assert m.status is Status.NONFINITE and m.seeds == [0, 1]
+    assert m.error is not None and m.error.startswith("seed group [1]: loss became nan")
+
+
+PLUGIN = """
+from metapg_gp.scoring.budgets import Budget, register_budget
+register_budget(Budget(name="groups-repro", train_episodes={"pendulum": 2}, eval_episodes=1,
+                       hyperparams={"hidden": (16, 16), "learning_starts": 200},
+                       protocols={"pendulum": "train200-eval200"}))
+"""
+
+
+def test_reproduce_with_seed_groups_reuses_a_stored_row_and_keeps_each_group(
+        tmp_path: Path) -> None:
+    (tmp_path / "groups_plugin.py").write_text(PLUGIN)
+    env = {**os.environ, "METAPG_PLUGINS": "groups_plugin",
+           "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    run, out = tmp_path / "run", tmp_path / "out"
+
+    def reproduce(*more: str) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "metapg_gp.cli", "reproduce", "scores", "--env",
+               "pendulum", "--seeds", "3", "--budget", "groups-repro", "--backend", "serial",
+               "--run-dir", str(run), "--out", str(out), *more]
+        return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+
+    first = reproduce("--rows", "sac")
+    assert first.returncode == 0, first.stderr
+    second = reproduce("--rows", "sac,gen", "--seed-groups", "2")
+    assert second.returncode == 0, second.stderr
+    from metapg_gp.search.store import RunStore
+
+    with RunStore.open(run, readonly=True) as store:
+        seeds = sorted(r[0] for r in store.db.execute("SELECT seeds FROM evaluations"))
+    assert len(seeds) == 3  # sac on all seeds (reused), gen as two groups
+    cells = json.loads((out / "pendulum-cells.json").read_text())
+    sac, gen = cells
+    assert sac["seeds"] == gen["seeds"] == [1000, 1001, 1002]
+    assert "seed_groups" not in json.dumps(sac)
+    md = (out / "pendulum-scores.md").read_text()
+    assert "gen: trained as 2 lockstep groups of seeds [[1000, 1001], [1002]]" in md
+    assert "| gen | Pareto 8: Best generalizer | ok | 3 |" in md  # paired with sac
+    bad = reproduce("--rows", "sac", "--seed-groups", "4")
+    assert bad.returncode == 2 and "--seed-groups must be between 1 and the number of seeds " \
+                                   "(3), got 4" in bad.stderr
