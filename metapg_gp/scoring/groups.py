@@ -57,8 +57,8 @@ def merge_seed_groups(records: Sequence[EvalResult], kappa: float) -> EvalResult
     seeds = [s for r in records for s in r.seeds]
     groups = [list(r.seeds) for r in records]
     wall = float(sum(r.wall_time for r in records))
-    common = {"env": first.env, "budget": first.budget, "kappa": kappa,
-              "protocol": first.protocol, "seeds": seeds}
+    common: dict[str, Any] = {"env": first.env, "budget": first.budget, "kappa": kappa,
+                              "protocol": first.protocol, "seeds": seeds}
     for r in records:
         if r.status.failed:
             return EvalResult.failure(r.status, f"seed group {list(r.seeds)}: {r.error}",

@@ -237,9 +237,9 @@ class Reproduction:
             mine = [o for (j, _), o in zip(flat, done, strict=True) if j == i]
             record = merge_seed_groups([o.record for o in mine], specs[i].kappa)
             source = "evaluated" if any(o.source == "evaluated" for o in mine) else "cache"
-            out[i] = Outcome(" + ".join(o.key for o in mine), record, source)
+            merged = out[i] = Outcome(" + ".join(o.key for o in mine), record, source)
             if on_item is not None:
-                on_item(out[i])
+                on_item(merged)
         return [o for o in out if o is not None]
 
 
