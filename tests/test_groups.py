@@ -93,6 +93,8 @@ def test_reproduce_with_seed_groups_reuses_a_stored_row_and_keeps_each_group(
     with RunStore.open(run, readonly=True) as store:
         seeds = sorted(r[0] for r in store.db.execute("SELECT seeds FROM evaluations"))
     assert len(seeds) == 3  # sac on all seeds (reused), gen as two groups
+    assert "pendulum seed group: evaluated ok protocol train200-eval200 seed 1002" in \
+        second.stderr
     cells = json.loads((out / "pendulum-cells.json").read_text())
     sac, gen = cells
     assert sac["seeds"] == gen["seeds"] == [1000, 1001, 1002]

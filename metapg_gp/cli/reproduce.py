@@ -28,8 +28,10 @@ def progress_printer(label: str):  # type: ignore[no-untyped-def]
 
     def on_item(outcome) -> None:  # type: ignore[no-untyped-def]
         rec = outcome.record
+        seeds = f"seed {rec.seeds[0]}" if len(rec.seeds) == 1 else \
+            f"seeds {rec.seeds[0]}-{rec.seeds[-1]}" if rec.seeds else ""
         typer.echo(f"  [{time.monotonic() - start:7.0f} s] {label}: {outcome.source} "
-                   f"{rec.status.value} protocol {rec.protocol or '-'} "
+                   f"{rec.status.value} protocol {rec.protocol or '-'} {seeds} "
                    f"{'' if rec.status.failed else rec.scores.get('f_perf_adj', '')}", err=True)
 
     return on_item
@@ -109,7 +111,8 @@ def scores_cmd(
                          backend=be, seed_groups=seed_groups) as repro:
         typer.echo(f"{len(chosen)} rows on {env}, seeds {list(repro.seeds)}, budget {budget}, "
                    f"protocol {repro.protocol}; cells in {run}", err=True)
-        outcomes = repro.run(chosen, on_item=progress_printer(env))
+        outcomes = repro.run(chosen, on_item=progress_printer(env),
+                             on_group=progress_printer(f"{env} seed group"))
     table = rp.cells(chosen, outcomes, env, repro.kappa)
     dest.mkdir(parents=True, exist_ok=True)
     (dest / f"{env}-cells.json").write_text(rp.summary_json(table) + "\n")

@@ -192,7 +192,8 @@ class Reproduction:
                         evaluator=DEFAULT_EVALUATOR, phase=PHASE, options=options)
 
     def run(self, rows: Sequence[Row], on_item: Callable[[Outcome], None] | None = None,
-            specs: Sequence[EvalSpec] | None = None) -> list[Outcome]:
+            specs: Sequence[EvalSpec] | None = None,
+            on_group: Callable[[Outcome], None] | None = None) -> list[Outcome]:
         """Evaluate the rows' cells not in the store yet (all in one batch, so the process
         and Ray backends run them in parallel); returns every row's outcome.
 
@@ -200,6 +201,7 @@ class Reproduction:
             rows: The rows (none: nothing to do).
             on_item: Called with each outcome as it is known.
             specs: One evaluation per row (default: :meth:`spec` of each row).
+            on_group: With seed groups, called with each group's outcome as it is known.
         """
         from metapg_gp.zoo import get_loss
 
@@ -210,11 +212,11 @@ class Reproduction:
         graphs = [get_loss(r.loss) for r in rows]
         if self.seed_groups == 1:
             return engine(graphs, specs=specs, on_item=on_item)
-        return self._run_grouped(engine, graphs, specs, on_item)
+        return self._run_grouped(engine, graphs, specs, on_item, on_group)
 
     def _run_grouped(self, engine: CachedEvaluation, graphs: Sequence[Any],
-                     specs: Sequence[EvalSpec],
-                     on_item: Callable[[Outcome], None] | None) -> list[Outcome]:
+                     specs: Sequence[EvalSpec], on_item: Callable[[Outcome], None] | None,
+                     on_group: Callable[[Outcome], None] | None) -> list[Outcome]:
         """:meth:`run` with seed groups: a row already stored with all its seeds is read as
         it is; the others' groups go to the backend in one batch and are merged per row."""
         from metapg_gp.scoring.groups import merge_seed_groups, split_seeds
@@ -232,7 +234,7 @@ class Reproduction:
         parts = {i: [replace(specs[i], seeds=g)
                      for g in split_seeds(specs[i].seeds, self.seed_groups)] for i in todo}
         flat = [(i, p) for i in todo for p in parts[i]]
-        done = engine([graphs[i] for i, _ in flat], specs=[p for _, p in flat])
+        done = engine([graphs[i] for i, _ in flat], specs=[p for _, p in flat], on_item=on_group)
         for i in todo:
             mine = [o for (j, _), o in zip(flat, done, strict=True) if j == i]
             record = merge_seed_groups([o.record for o in mine], specs[i].kappa)
