@@ -4,7 +4,8 @@ A 10-seed row of the paper protocol is 2-3 CPU-hours in one lockstep process (5 
 host), longer than a working session of a 2-core machine and beyond what one core can finish
 while the other is busy. Trained as K groups of consecutive seeds, each group is its own
 evaluation (its own cache key, so a finished group is kept when the run is killed) and the
-groups run in parallel on the backend's workers; :func:`merge_seed_groups` makes the row's
+groups run in parallel on the backend's workers; :func:`plan_groups` reuses the groups a run
+already stored (of any size) and cuts the rest; :func:`merge_seed_groups` makes the row's
 record from theirs: per-seed scores side by side, the scores of Eq. 1-3 recomputed over all
 seeds (:func:`~metapg_gp.scoring.fitness.summarize`), per-config returns, curves and
 diagnostics joined seed by seed, CPU and wall time summed.
@@ -18,7 +19,7 @@ they do across thread counts). A grouped record says so in ``extra["seed_groups"
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,48 @@ def split_seeds(seeds: Sequence[int], groups: int) -> list[tuple[int, ...]]:
         n = size + (k < more)
         out.append(seeds[at:at + n])
         at += n
+    return out
+
+
+def plan_groups(seeds: Sequence[int], groups: int,
+                stored: Callable[[tuple[int, ...]], bool]) -> list[tuple[tuple[int, ...], bool]]:
+    """The groups that make up a row of ``seeds``: runs of consecutive seeds in order, each
+    with whether it is ``stored`` already (then it is reused, whatever its size) or still to
+    train. From the left, the longest stored run starting at a seed is taken; the seeds no
+    stored run covers are cut where :func:`split_seeds` ``(seeds, groups)`` would cut them. So
+    a row stored whole is one stored group, a fresh row is ``split_seeds``' groups, and a row
+    begun with one group size can be finished with another (a session picks the size that
+    fits its time): ``plan_groups(range(4), 2, stored=lambda g: g == (0,))`` is
+    ``[((0,), True), ((1,), False), ((2, 3), False)]``.
+    """
+    seeds = tuple(int(s) for s in seeds)
+    ends, at = set(), 0
+    for g in split_seeds(seeds, groups):
+        at += len(g)
+        ends.add(at)
+    out: list[tuple[tuple[int, ...], bool]] = []
+    start: int | None = None  # first seed of the uncovered run being collected
+
+    def cut(a: int, b: int) -> None:
+        for k in range(a + 1, b + 1):
+            if k in ends or k == b:
+                out.append((seeds[a:k], False))
+                a = k
+
+    i, n = 0, len(seeds)
+    while i < n:
+        j = next((j for j in range(n, i, -1) if stored(seeds[i:j])), None)
+        if j is None:
+            start = i if start is None else start
+            i += 1
+            continue
+        if start is not None:
+            cut(start, i)
+            start = None
+        out.append((seeds[i:j], True))
+        i = j
+    if start is not None:
+        cut(start, n)
     return out
 
 

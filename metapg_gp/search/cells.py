@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -143,10 +144,12 @@ class Reproduction:
         kappa: Stability penalty of Eq. 3.
         backend: Where cells are evaluated.
         task: Task variant of the env (None: its default).
-        seed_groups: Train each row not yet in the store as this many lockstep groups of
-            consecutive seeds, each its own evaluation, run in parallel and kept as it
-            finishes, the row's record merged from theirs
-            (:mod:`metapg_gp.scoring.groups`); 1 (default): all seeds in one process.
+        seed_groups: Train the seeds of a row that the store does not hold yet as this many
+            lockstep groups of consecutive seeds, each its own evaluation, run in parallel and
+            kept as it finishes, the row's record merged from its groups
+            (:mod:`metapg_gp.scoring.groups`; stored groups of any size are reused, so a row
+            begun with one group count can be finished with another); 1 (default): all seeds
+            in one process.
     """
 
     def __init__(self, run_dir: str | Path, env: str, seeds: Sequence[int], *,
@@ -209,40 +212,47 @@ class Reproduction:
             return []
         specs = list(specs) if specs is not None else [self.spec(r) for r in rows]
         engine = CachedEvaluation(specs[0], store=self.store, map=self.backend.map)
-        graphs = [get_loss(r.loss) for r in rows]
-        if self.seed_groups == 1:
-            return engine(graphs, specs=specs, on_item=on_item)
-        return self._run_grouped(engine, graphs, specs, on_item, on_group)
+        return self._run_grouped(engine, [get_loss(r.loss) for r in rows], specs, on_item,
+                                 on_group)
 
     def _run_grouped(self, engine: CachedEvaluation, graphs: Sequence[Any],
                      specs: Sequence[EvalSpec], on_item: Callable[[Outcome], None] | None,
                      on_group: Callable[[Outcome], None] | None) -> list[Outcome]:
-        """:meth:`run` with seed groups: a row already stored with all its seeds is read as
-        it is; the others' groups go to the backend in one batch and are merged per row."""
-        from metapg_gp.scoring.groups import merge_seed_groups, split_seeds
+        """:meth:`run` with seed groups: each row's groups are planned over what the store
+        holds (:func:`~metapg_gp.scoring.groups.plan_groups`: a row stored whole is read as
+        it is, stored groups of any size are reused), the groups still to train go to the
+        backend in one batch, and each row's record is merged from its groups in seed order."""
+        from metapg_gp.scoring.groups import merge_seed_groups, plan_groups
 
-        out: list[Outcome | None] = [None] * len(graphs)
-        todo: list[int] = []
-        for i, (graph, spec) in enumerate(zip(graphs, specs, strict=True)):
-            known = engine.prepare(graph, generation=0, spec=spec)
-            if isinstance(known, Outcome):
-                out[i] = known
-                if on_item is not None:
-                    on_item(known)
+        def lookup(i: int, seeds: tuple[int, ...]) -> Outcome | None:
+            known = engine.prepare(graphs[i], generation=0, spec=replace(specs[i], seeds=seeds))
+            return known if isinstance(known, Outcome) else None
+
+        def is_stored(i: int, seeds: tuple[int, ...]) -> bool:
+            return lookup(i, seeds) is not None
+
+        plans = [plan_groups(s.seeds, self.seed_groups, partial(is_stored, i))
+                 for i, s in enumerate(specs)]
+        flat = [(i, g) for i, plan in enumerate(plans) for g, stored in plan if not stored]
+        grouped = any(len(plan) > 1 for plan in plans)  # else every row trains whole
+        done = engine([graphs[i] for i, _ in flat],
+                      specs=[replace(specs[i], seeds=g) for i, g in flat],
+                      on_item=on_group if grouped else None)
+        trained = {(i, g): o for (i, g), o in zip(flat, done, strict=True)}
+        out = []
+        for i, plan in enumerate(plans):
+            mine = [trained[(i, g)] if (i, g) in trained else lookup(i, g) for g, _ in plan]
+            parts = [o for o in mine if o is not None]
+            if len(parts) == 1 and parts[0].record.seeds == list(specs[i].seeds):
+                outcome = parts[0]  # stored or trained whole: the plain evaluation
             else:
-                todo.append(i)
-        parts = {i: [replace(specs[i], seeds=g)
-                     for g in split_seeds(specs[i].seeds, self.seed_groups)] for i in todo}
-        flat = [(i, p) for i in todo for p in parts[i]]
-        done = engine([graphs[i] for i, _ in flat], specs=[p for _, p in flat], on_item=on_group)
-        for i in todo:
-            mine = [o for (j, _), o in zip(flat, done, strict=True) if j == i]
-            record = merge_seed_groups([o.record for o in mine], specs[i].kappa)
-            source = "evaluated" if any(o.source == "evaluated" for o in mine) else "cache"
-            merged = out[i] = Outcome(" + ".join(o.key for o in mine), record, source)
+                record = merge_seed_groups([o.record for o in parts], specs[i].kappa)
+                source = "evaluated" if any(o.source == "evaluated" for o in parts) else "cache"
+                outcome = Outcome(" + ".join(o.key for o in parts), record, source)
             if on_item is not None:
-                on_item(merged)
-        return [o for o in out if o is not None]
+                on_item(outcome)
+            out.append(outcome)
+        return out
 
 
 @dataclass(frozen=True)
