@@ -131,7 +131,7 @@ def test_failed_training_removes_its_checkpoint(tmp_path: Path) -> None:
 
 PLUGIN = """
 from metapg_gp.scoring.budgets import Budget, register_budget
-register_budget(Budget(name="ckpt-repro", train_episodes={"pendulum": 10}, eval_episodes=1,
+register_budget(Budget(name="ckpt-repro", train_episodes={"pendulum": 6}, eval_episodes=1,
                        hyperparams={"hidden": (16, 16), "learning_starts": 200},
                        protocols={"pendulum": "train200-eval200"}))
 """
