@@ -96,20 +96,20 @@ def test_interrupted_evaluation_resumes_to_the_uninterrupted_record(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     plain = ev.evaluate("sac", "pendulum", [0, 1], TINY)
     path = tmp_path / "c.pt"
-    save = ev._Checkpoint.save
+    save = checkpoint.Checkpoint.save
     calls: list[int] = []
 
-    def interrupted(self: ev._Checkpoint, trainer: object, done: int, cpu_s: float) -> None:
+    def interrupted(self: checkpoint.Checkpoint, trainer: object, done: int, cpu_s: float) -> None:
         save(self, trainer, done, cpu_s)
         calls.append(done)
         if len(calls) == 5:
             raise KeyboardInterrupt  # a Ctrl-C or a kill after the 5th chunk
 
-    monkeypatch.setattr(ev._Checkpoint, "save", interrupted)
+    monkeypatch.setattr(checkpoint.Checkpoint, "save", interrupted)
     with pytest.raises(KeyboardInterrupt):
         ev.evaluate("sac", "pendulum", [0, 1], TINY, checkpoint=str(path))
     assert path.is_file()
-    monkeypatch.setattr(ev._Checkpoint, "save", save)
+    monkeypatch.setattr(checkpoint.Checkpoint, "save", save)
     again = ev.evaluate("sac", "pendulum", [0, 1], TINY, checkpoint=str(path))
     assert again.status == plain.status and again.scores == plain.scores
     assert again.per_seed == plain.per_seed

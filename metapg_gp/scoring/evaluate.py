@@ -75,7 +75,7 @@ class _CPUDeadline:
 
 def _train_graph(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes: int,
                  hp: SACHyperparams, device: str, deadline: _CPUDeadline, engine: str,
-                 threads: int | None, checkpoint: _Checkpoint | None = None) -> Any:
+                 threads: int | None, checkpoint: Any = None) -> Any:
     """Train all seeds; raises _EvaluationError for non-finite seeds or a spent CPU limit.
 
     With ``checkpoint``, lockstep training starts from its file when it holds this run and
@@ -95,8 +95,6 @@ def _train_graph(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes
     if resumed is not None:
         trainer, meta = resumed
         done, deadline.before = int(meta["done"]), float(meta["cpu_s"])
-        assert checkpoint is not None
-        checkpoint.resumed_at = done
     else:
         trainer = LockstepTrainer(graph, partial(_make_env, spec), seeds, hp, device=device,
                                   threads=threads, buffer_capacity=min(hp.buffer_size, total))
@@ -120,44 +118,6 @@ def _train_graph(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes
 
 def _make_env(spec: EnvSpec, seed: int) -> Any:
     return spec.make(seed=seed)  # a module function: vector envs keep it, checkpoints pickle it
-
-
-class _Checkpoint:
-    """Where one evaluation's training checkpoints itself, and what it must match."""
-
-    def __init__(self, path: str, identity: dict[str, Any]) -> None:
-        self.path, self.identity = path, identity
-        self.resumed_at: int | None = None
-        self.off: str | None = None  # why saving stopped (an env that does not pickle)
-
-    def load(self) -> Any:
-        from metapg_gp.train import checkpoint
-
-        return checkpoint.load(self.path, self.identity)
-
-    def save(self, trainer: Any, done: int, cpu_s: float) -> None:
-        from metapg_gp.train import checkpoint
-
-        if self.off is not None:
-            return
-        try:
-            checkpoint.save(trainer, self.path, self.identity, {"done": done, "cpu_s": cpu_s})
-        except Exception as exc:  # noqa: BLE001 - train on without checkpoints
-            self.off = f"{type(exc).__name__}: {exc}"
-
-    def remove(self) -> None:
-        from metapg_gp.train import checkpoint
-
-        checkpoint.remove(self.path)
-
-    def notes(self) -> dict[str, Any]:
-        """What the record says about checkpointing (nothing when it changed nothing)."""
-        out: dict[str, Any] = {}
-        if self.resumed_at is not None:
-            out["resumed_at_step"] = self.resumed_at
-        if self.off is not None:
-            out["checkpoint_off"] = self.off
-        return out
 
 
 def _normalized_grid(policy: Any, spec: EnvSpec, configs: list[dict[str, float]],
@@ -289,7 +249,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         extra: dict[str, Any] = {"budget": plan.describe(spec), "protocol": spec.protocol,
                                  "hyperparams": hp.to_dict(), "algorithm": algorithm}
         deadline = _CPUDeadline(plan.cpu_limit_s(spec, len(seeds)))
-        saver: _Checkpoint | None = None
+        saver: Any = None  # a metapg_gp.train.checkpoint.Checkpoint
         if algorithm == "graph":
             graph = get_loss(graph)
             if digest is None:
@@ -307,7 +267,9 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
                                               f"normalized return {score:.3f} < "
                                               f"{plan.hurdle.threshold}")
             if checkpoint is not None and engine == "lockstep":
-                saver = _Checkpoint(str(checkpoint), {
+                from metapg_gp.train.checkpoint import Checkpoint
+
+                saver = Checkpoint(str(checkpoint), {
                     "metapg": __version__, "fingerprint": digest, "env": str(env),
                     "task": task, "protocol": spec.protocol, "seeds": list(seeds),
                     "budget": plan.name, "hyperparams": hp.to_dict(),

@@ -224,9 +224,14 @@ class Reproduction:
         backend in one batch, and each row's record is merged from its groups in seed order."""
         from metapg_gp.scoring.groups import merge_seed_groups, plan_groups
 
+        found: dict[tuple[int, tuple[int, ...]], Outcome | None] = {}
+
         def lookup(i: int, seeds: tuple[int, ...]) -> Outcome | None:
-            known = engine.prepare(graphs[i], generation=0, spec=replace(specs[i], seeds=seeds))
-            return known if isinstance(known, Outcome) else None
+            if (i, seeds) not in found:  # each stored group is read once
+                known = engine.prepare(graphs[i], generation=0,
+                                       spec=replace(specs[i], seeds=seeds))
+                found[(i, seeds)] = known if isinstance(known, Outcome) else None
+            return found[(i, seeds)]
 
         def is_stored(i: int, seeds: tuple[int, ...]) -> bool:
             return lookup(i, seeds) is not None

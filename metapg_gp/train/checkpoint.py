@@ -98,3 +98,40 @@ def remove(path: str | Path | None) -> None:
     if path is not None:
         with contextlib.suppress(FileNotFoundError):
             Path(path).unlink()
+
+
+class Checkpoint:
+    """One evaluation's checkpoint file and the identity it must match; records whether
+    training resumed from it and why saving stopped (an env that does not pickle: training
+    goes on without checkpoints)."""
+
+    def __init__(self, path: str | Path, identity: dict[str, Any]) -> None:
+        self.path, self.identity = Path(path), identity
+        self.resumed_at: int | None = None
+        self.off: str | None = None
+
+    def load(self) -> tuple[LockstepTrainer, dict[str, Any]] | None:
+        found = load(self.path, self.identity)
+        if found is not None:
+            self.resumed_at = int(found[1]["done"])
+        return found
+
+    def save(self, trainer: LockstepTrainer, done: int, cpu_s: float) -> None:
+        if self.off is not None:
+            return
+        try:
+            save(trainer, self.path, self.identity, {"done": done, "cpu_s": cpu_s})
+        except Exception as exc:  # noqa: BLE001 - train on without checkpoints
+            self.off = f"{type(exc).__name__}: {exc}"
+
+    def remove(self) -> None:
+        remove(self.path)
+
+    def notes(self) -> dict[str, Any]:
+        """What the record says about checkpointing (nothing when it changed nothing)."""
+        out: dict[str, Any] = {}
+        if self.resumed_at is not None:
+            out["resumed_at_step"] = self.resumed_at
+        if self.off is not None:
+            out["checkpoint_off"] = self.off
+        return out
