@@ -61,6 +61,8 @@ def _sb3_one_seed(args: Args) -> tuple[float, float]:
     """SB3 SAC on seed 0, then sequential grid evaluation; returns (seconds, f_perf)."""
     from stable_baselines3 import SAC
 
+    from metapg_gp.train.sb3 import null_logger
+
     spec = get_env("pendulum", protocol=args.protocol)
     hp = get_budget("paper").hp(spec)
     start = time.perf_counter()
@@ -70,6 +72,7 @@ def _sb3_one_seed(args: Args) -> tuple[float, float]:
                 batch_size=hp.batch_size, tau=hp.tau, gamma=hp.gamma, train_freq=1,
                 gradient_steps=hp.gradient_steps, seed=0,
                 policy_kwargs={"net_arch": list(hp.hidden)})
+    null_logger(model)
     model.learn(args.train_episodes * spec.episode_length)
     configs = [spec.config()] + [c for _, _, c in spec.grid_configs()]
     perf = []

@@ -170,16 +170,15 @@ def _timed(fn: Callable[[], object]) -> float:
 
 def _sb3_models(args: Args) -> tuple[Any, Any, dict[str, Any]]:
     from stable_baselines3 import SAC
-    from stable_baselines3.common.logger import configure
 
-    from metapg_gp.train.sb3 import EvolvedSAC
+    from metapg_gp.train.sb3 import EvolvedSAC, null_logger
 
     kw: dict[str, Any] = dict(batch_size=args.batch_size, learning_starts=0, seed=args.seed,
                               device="cpu", policy_kwargs={"net_arch": [args.hidden, args.hidden]})
     sb3 = SAC("MlpPolicy", "Pendulum-v1", ent_coef=1.0, **kw)
     evo = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", **kw)
     for m in (sb3, evo):
-        m.set_logger(configure(None, []))
+        null_logger(m)
         _fill_sb3(m, args.fill, args.seed)
     return sb3, evo, kw
 
@@ -212,6 +211,7 @@ def run_benchmark(args: Args | None = None, **overrides: Any) -> dict[str, Any]:
     from metapg_gp.train import runtime
     from metapg_gp.train.hyperparams import SACHyperparams
     from metapg_gp.train.lockstep import LockstepTrainer
+    from metapg_gp.train.sb3 import null_logger
 
     args = dataclasses.replace(args or Args(), **overrides)
     stock = stock_sb3_updates_per_s(args) if args.stock else None
@@ -284,6 +284,7 @@ def run_benchmark(args: Args | None = None, **overrides: Any) -> dict[str, Any]:
             t_lock = _timed(lambda: lock.train(steps))
             sb3_env = SAC("MlpPolicy", "Pendulum-v1", ent_coef=1.0,
                           **{**kw, "learning_starts": 100})
+            null_logger(sb3_env)
             sb3_env.learn(200)  # past learning_starts, like the lockstep trainer
             t_sb3 = _timed(lambda: sb3_env.learn(steps, reset_num_timesteps=False))
             result["e2e_env_steps_per_s"] = {

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch
 from sb3_weights import sb3_to_mlp
-from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from metapg_gp.genome.compile import compile_graph
@@ -77,10 +76,8 @@ def test_update_equals_evolved_sac_update(n: int) -> None:
     hp = SACHyperparams(batch_size=B)
     models = []
     for i in range(n):
-        m = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", reward_scale=5.0,
-                       batch_size=B, learning_starts=0, seed=i, device="cpu")
-        m.set_logger(configure(None, []))
-        models.append(m)
+        models.append(EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", reward_scale=5.0,
+                                 batch_size=B, learning_starts=0, seed=i, device="cpu"))
     params = StackedParams.init([torch.Generator().manual_seed(0)] * n, S, A)
     for i, m in enumerate(models):
         params.load_seed(i, sb3_to_mlp(m, S, A))

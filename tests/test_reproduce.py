@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 import torch
 from cli_helpers import finished, kill_when
-from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from typer.testing import CliRunner
 
@@ -325,10 +324,9 @@ def test_entropy_and_grad_norm_logs_equal_across_engines() -> None:
     loss = compile_graph(get_loss("cartpole_gen"))
     models = []
     for i in range(n):
-        m = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="cartpole_gen", reward_scale=5.0,
-                       batch_size=B, learning_starts=0, seed=i, log_every=1)
-        m.set_logger(configure(None, []))
-        models.append(m)
+        models.append(EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="cartpole_gen",
+                                 reward_scale=5.0, batch_size=B, learning_starts=0, seed=i,
+                                 log_every=1))
     params = StackedParams.init([torch.Generator().manual_seed(0)] * n, S, A)
     for i, m in enumerate(models):
         params.load_seed(i, sb3_to_mlp(m, S, A))

@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import SAC
-from stable_baselines3.common.logger import configure
 
 from metapg_gp.errors import MetaPGError
 from metapg_gp.genome.graph import GraphError
 from metapg_gp.status import Status
-from metapg_gp.train.sb3 import EvolvedSAC
+from metapg_gp.train.sb3 import EvolvedSAC, null_logger
 from metapg_gp.zoo import GraphBuilder, get_loss
 
 B = 64
@@ -58,7 +57,7 @@ def _pair() -> tuple[SAC, EvolvedSAC]:
     evo = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", reward_scale=1.0, **kw)
     evo.policy.load_state_dict(ref.policy.state_dict())
     for m in (ref, evo):
-        m.set_logger(configure(None, []))
+        null_logger(m)
     _fill([ref, evo])
     return ref, evo
 
@@ -223,5 +222,9 @@ def test_no_sb3_folders_left_in_the_temp_directory() -> None:
     model = EvolvedSAC("MlpPolicy", "Pendulum-v1", loss="sac", learning_starts=10,
                        batch_size=8, policy_kwargs={"net_arch": [8]}, seed=0)
     model.learn(20)
+    stock = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8,
+                policy_kwargs={"net_arch": [8]}, seed=0)
+    null_logger(stock)  # what the benchmarks and baselines give SB3's own SAC
+    stock.learn(20)
     after = {p.name for p in Path(tempfile.gettempdir()).glob("SB3-*")}
     assert after == before

@@ -319,7 +319,8 @@ def test_transfer_table_scores_tuned_rows_and_marks_the_rest(
                           evaluator=FAKE))
     out = tmp_path / "out"
     argv = ["reproduce", "transfer", "--env", "pendulum", "--seeds", "1", "--tuning-root",
-            str(root), "--budget", "tiny", "--backend", "serial", "--run-dir",
+            str(root), "--budget", "tiny", "--protocol", "train200-eval200",  # 200-step episodes
+            "--backend", "serial", "--run-dir",
             str(tmp_path / "cells"), "--out", str(out)]
     r = runner.invoke(app, argv)
     assert r.exit_code == 0, r.output

@@ -82,13 +82,6 @@ class SB3Run:
         return np.stack(out)
 
 
-def _null_logger(model: Any) -> None:
-    """A logger writing nothing (SB3's default makes an empty ``SB3-*`` temp folder)."""
-    from stable_baselines3.common.logger import Logger
-
-    model.set_logger(Logger(folder=None, output_formats=[]))
-
-
 def _model(kind: str, env: gym.Env, seed: int, hp: SACHyperparams, graph: Any) -> Any:
     net = list(hp.hidden)
     common: dict[str, Any] = {"learning_rate": hp.learning_rate, "gamma": hp.gamma, "seed": seed,
@@ -134,6 +127,8 @@ def train_sb3(kind: str, spec: Any, seeds: Sequence[int], episodes: int, hp: SAC
     """
     from stable_baselines3.common.monitor import Monitor
 
+    from metapg_gp.train.sb3 import null_logger
+
     if hp.envs_per_seed != 1:
         from metapg_gp.errors import ConfigError
 
@@ -146,7 +141,7 @@ def train_sb3(kind: str, spec: Any, seeds: Sequence[int], episodes: int, hp: SAC
         for s in seeds:
             env = Monitor(spec.make(seed=s))
             model = _model(kind, env, s, hp, graph)
-            _null_logger(model)
+            null_logger(model)
             model.learn(total)
             models.append(model)
             returns.append(tuple(float(x) for x in env.get_episode_rewards()))

@@ -47,6 +47,11 @@ DEFAULT_LOSS = "sac"
 """The loss of ``EvolvedSAC(policy, env)`` without ``loss=``: the paper's warm start."""
 
 
+def null_logger(model: Any) -> None:
+    """Give an SB3 model a logger that writes nothing. SB3's default logger, and its
+    ``configure(None, [])``, make an empty ``SB3-<date>`` folder in the temp directory."""
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
 class SB3Networks:
     """:class:`~metapg_gp.language.nets.Networks` adapter over SB3's SAC modules.
 
@@ -167,7 +172,7 @@ class EvolvedSAC(SAC):
     def _setup_model(self) -> None:
         super()._setup_model()
         if self.tensorboard_log is None and self.verbose == 0 and not self._custom_logger:
-            self.set_logger(Logger(folder=None, output_formats=[]))
+            null_logger(self)
         self.compiled_loss: CompiledLoss = compile_graph(LossGraph.from_json(self.loss_json))
         self.critic_target.requires_grad_(False)  # never trained; Polyak runs under no_grad
         self.loss_networks = SB3Networks(self.actor, self.critic, self.critic_target)
