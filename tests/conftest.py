@@ -7,6 +7,10 @@ import os
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "disable")
+# one OpenMP thread per test process (and the subprocesses it starts), as the library's entry
+# points train: xdist runs one process per core, and torch's default of one thread per core
+# made the OpenMP workers of two processes spin against each other (10x slower updates)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from metapg_gp.zoo import ZOO  # noqa: E402
 from primitives.actor_critic import actor_critic_set  # noqa: E402

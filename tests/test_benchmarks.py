@@ -59,7 +59,8 @@ def test_bench_alternatives_prints_each_comparison() -> None:
                           ("adam", r"StackedAdam \d+ us/step, torch.optim.Adam\(fused=True\) "
                                    r"\d+ us, foreach \d+ us; whole update \d+ vs \d+")):
         out = runner.invoke(app, ["bench", "alternatives", "--only", part, "--seeds", "2",
-                                  "--hidden", "32", "--updates", "5", "--rounds", "1"])
+                                  "--hidden", "32", "--updates", "5", "--rounds", "1",
+                                  "--threads", "1"])
         assert out.exit_code == 0, out.output
         assert re.search(pattern, out.output), out.output
         assert "command: python benchmarks/bench_alternatives.py" in out.output

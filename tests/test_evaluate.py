@@ -20,7 +20,8 @@ from metapg_gp.scoring.records import Status, failure_score
 from metapg_gp.zoo import GraphBuilder, LossTerms, sac
 
 TINY = Budget(name="tiny", train_episodes={"pendulum": 3}, eval_episodes=1,
-              hyperparams={"hidden": (16, 16), "learning_starts": 200})
+              hyperparams={"hidden": (16, 16), "learning_starts": 200},
+              protocols={"pendulum": "train200-eval200"})  # 600 training steps
 
 
 def _bad_graphs() -> dict[Status, LossGraph]:

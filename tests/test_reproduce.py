@@ -252,7 +252,8 @@ def test_tuned_rows_come_back_from_their_cells(tmp_path: Path) -> None:
 PLUGIN = """
 from metapg_gp.scoring.budgets import Budget, register_budget
 register_budget(Budget(name="tiny-repro", train_episodes={"pendulum": 3}, eval_episodes=1,
-                       hyperparams={"hidden": (16, 16), "learning_starts": 200}))
+                       hyperparams={"hidden": (16, 16), "learning_starts": 200},
+                       protocols={"pendulum": "train200-eval200"}))
 """
 
 

@@ -41,7 +41,8 @@ FAKE = f"{MODULE}:fake_evaluate"
 SLOW_FAKE = f"{MODULE}:slow_fake_evaluate"
 TINY_EVAL = f"{MODULE}:tiny_evaluate"
 TINY = Budget(name="tiny", train_episodes={"pendulum": 3}, eval_episodes=1,
-              hyperparams={"hidden": (16, 16), "learning_starts": 200})
+              hyperparams={"hidden": (16, 16), "learning_starts": 200},
+              protocols={"pendulum": "train200-eval200"})  # 600 training steps
 
 PAPER_RWRL = {"gamma": (0.9, 0.99, 0.999), "batch_size": (32, 64, 128),
               "learning_rate": (1e-4, 3e-4, 1e-3), "tau": (0.005, 0.01, 0.05),
