@@ -15,17 +15,16 @@ from pathlib import Path
 import pytest
 import torch
 from cli_helpers import kill_when
+from tiny import tiny_budget
 
 from metapg_gp.scoring import evaluate as ev
-from metapg_gp.scoring.budgets import Budget, get_budget
+from metapg_gp.scoring.budgets import get_budget
 from metapg_gp.search.store import RunStore
 from metapg_gp.status import Status
 from metapg_gp.train import checkpoint
 from metapg_gp.train.lockstep import LockstepTrainer
 
-TINY = Budget(name="tiny-ckpt", train_episodes={"pendulum": 3}, eval_episodes=1,
-              hyperparams={"hidden": (16, 16), "learning_starts": 200},
-              protocols={"pendulum": "train200-eval200"})  # 600 training steps
+TINY = tiny_budget("tiny-ckpt")  # 600 training steps
 
 
 def _trainer(graph: str = "sac", envs_per_seed: int = 1) -> LockstepTrainer:
@@ -122,9 +121,7 @@ def test_interrupted_evaluation_resumes_to_the_uninterrupted_record(
 
 def test_failed_training_removes_its_checkpoint(tmp_path: Path) -> None:
     path = tmp_path / "c.pt"
-    short = Budget(name="tiny-limit", train_episodes={"pendulum": 3}, eval_episodes=1,
-                   hyperparams={"hidden": (16, 16), "learning_starts": 200},
-                   protocols={"pendulum": "train200-eval200"}, cpu_s_per_seed_step=1e-12)
+    short = tiny_budget("tiny-limit", cpu_s_per_seed_step=1e-12)
     rec = ev.evaluate("sac", "pendulum", [0], short, checkpoint=str(path))
     assert rec.status is Status.TIMED_OUT and not path.exists()
 

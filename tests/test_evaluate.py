@@ -11,17 +11,16 @@ import sys
 
 import numpy as np
 import pytest
+from tiny import tiny_budget
 
 from metapg_gp.envs.grid import evaluate_policy_grid
 from metapg_gp.genome.graph import LossGraph, Node
-from metapg_gp.scoring.budgets import Budget, Hurdle, get_budget
+from metapg_gp.scoring.budgets import Hurdle, get_budget
 from metapg_gp.scoring.evaluate import evaluate
 from metapg_gp.scoring.records import Status, failure_score
 from metapg_gp.zoo import GraphBuilder, LossTerms, sac
 
-TINY = Budget(name="tiny", train_episodes={"pendulum": 3}, eval_episodes=1,
-              hyperparams={"hidden": (16, 16), "learning_starts": 200},
-              protocols={"pendulum": "train200-eval200"})  # 600 training steps
+TINY = tiny_budget("tiny")  # 600 training steps
 
 
 def _bad_graphs() -> dict[Status, LossGraph]:

@@ -10,21 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import Result
+from tiny import tiny_budget
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
 from metapg_gp.errors import ConfigError
 from metapg_gp.scoring import fitness
-from metapg_gp.scoring.budgets import Budget, register_budget
+from metapg_gp.scoring.budgets import register_budget
 from metapg_gp.scoring.evaluate import evaluate
 from metapg_gp.scoring.groups import merge_seed_groups, plan_groups, split_seeds
 from metapg_gp.scoring.records import EvalResult
 from metapg_gp.search.store import RunStore
 from metapg_gp.status import Status
 
-TINY = Budget(name="tiny-groups", train_episodes={"pendulum": 2}, eval_episodes=1,
-              hyperparams={"hidden": (16, 16), "learning_starts": 200},
-              protocols={"pendulum": "train200-eval200"})
+TINY = tiny_budget("tiny-groups", episodes=2)
 runner = CliRunner()
 
 
@@ -87,10 +86,7 @@ def test_a_failed_group_fails_the_row_and_says_which() -> None:
 @pytest.mark.slow
 def test_reproduce_with_seed_groups_reuses_a_stored_row_and_keeps_each_group(
         tmp_path: Path) -> None:
-    register_budget(Budget(name="groups-repro", train_episodes={"pendulum": 2},
-                           eval_episodes=1, hyperparams={"hidden": (16, 16),
-                                                         "learning_starts": 200},
-                           protocols={"pendulum": "train200-eval200"}), overwrite=True)
+    register_budget(tiny_budget("groups-repro", episodes=2), overwrite=True)
     run, out = tmp_path / "run", tmp_path / "out"
 
     def reproduce(*more: str) -> Result:

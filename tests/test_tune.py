@@ -22,11 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from tiny import tiny_budget
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
 from metapg_gp.errors import ConfigError
-from metapg_gp.scoring.budgets import Budget
 from metapg_gp.scoring.fitness import summarize
 from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.backends import ProcessBackend
@@ -40,9 +40,7 @@ MODULE = Path(__file__).stem  # importable by this name (pytest imports test mod
 FAKE = f"{MODULE}:fake_evaluate"
 SLOW_FAKE = f"{MODULE}:slow_fake_evaluate"
 TINY_EVAL = f"{MODULE}:tiny_evaluate"
-TINY = Budget(name="tiny", train_episodes={"pendulum": 3}, eval_episodes=1,
-              hyperparams={"hidden": (16, 16), "learning_starts": 200},
-              protocols={"pendulum": "train200-eval200"})  # 600 training steps
+TINY = tiny_budget("tiny")  # 600 training steps
 
 PAPER_RWRL = {"gamma": (0.9, 0.99, 0.999), "batch_size": (32, 64, 128),
               "learning_rate": (1e-4, 3e-4, 1e-3), "tau": (0.005, 0.01, 0.05),
