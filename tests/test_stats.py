@@ -82,8 +82,8 @@ def test_negated_interval_reads_the_difference_the_other_way() -> None:
     assert (iv.negated().low, iv.negated().high) == (-iv.high, -iv.low)
 
 
-def test_aggregates_equal_rliables_where_it_installs() -> None:
-    metrics = pytest.importorskip("rliable.metrics")
+def test_aggregates_equal_rliables() -> None:
+    from rliable import metrics  # a dev requirement (setup.cfg)
     rng = np.random.default_rng(3)
     for n, m in ((3, 3), (4, 10), (10, 7)):
         x, y = rng.normal(0.6, 0.1, n), rng.normal(0.55, 0.1, m)
