@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import random
@@ -23,6 +24,7 @@ from metapg_gp.scoring.records import EvalResult, Status, failure_score, finite_
 from metapg_gp.scoring.surrogate import evaluate as surrogate
 from metapg_gp.search.config import SCHEDULES, SURROGATE_EVALUATOR, EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
+from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import NSGA2Loop
 from metapg_gp.search.nsga import (
     WORST_MINIMIZED,
@@ -319,6 +321,33 @@ def test_front_at_a_budget(run_dir, tmp_path) -> None:
     assert set(entry["members"]) == {i.key for i in early}
     with pytest.raises(ConfigError, match="one of"):
         validate(d, seeds=2, at=7, top=3)
+
+
+def test_top_k_is_the_best_distinct_candidates_besides_the_warm_start(run_dir,
+                                                                     tmp_path) -> None:
+    """``validate --top K`` re-scores K distinct candidates of the final population in
+    NSGA-II order, never a copy and never the warm start (it is validated as the reference
+    anyway)."""
+    from metapg_gp.genome.fingerprint import fingerprint
+
+    src, _ = run_dir
+    d = tmp_path / "copy"
+    shutil.copytree(src, d)
+    warm = fingerprint(sac()).digest
+    with RunStore.open(d) as store:
+        evo = open_run(store)
+        final = evo.final_population
+        copies = [copy.deepcopy(ind) for ind in final] * 3
+        evo.population, evo.offspring = copies, []  # the final population: copies of each
+        distinct = {key_fingerprint(i.key) for i in final if evo.usable(i)} - {warm}
+        best = evo.best(len(distinct) + 5)
+        digests = [key_fingerprint(i.key) for i in best]
+        assert len(digests) == len(set(digests)) and set(digests) == distinct
+        head = evo.best(2)
+        assert [i.key for i in head] == [i.key for i in best[:2]]
+    entry = validate(d, seeds=2, top=2)
+    assert entry["selection"] == "top 2" and len(entry["members"]) == min(2, len(distinct))
+    assert all(key_fingerprint(k) != warm for k in entry["members"])
 
 
 def test_merge_repeats(run_dir, tmp_path) -> None:

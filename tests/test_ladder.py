@@ -44,7 +44,7 @@ from metapg_gp.search.ladder import (
     stratified_select,
 )
 from metapg_gp.search.nsga import deap_classes, tournament
-from metapg_gp.search.schedule import loop_class, resume_run
+from metapg_gp.search.schedule import loop_class, open_run, resume_run
 from metapg_gp.search.store import Member, RunStore
 from metapg_gp.zoo import sac
 
@@ -257,6 +257,37 @@ def test_a_warm_start_holds_the_population_unless_selection_is_distinct() -> Non
         strata = {evo.stratum(i) for i in pop}
         assert (strata == {evo.rungs.top}) == (selection == "paper")
         assert warm in {key_fingerprint(i.key) for i in pop}
+
+
+def test_top_k_of_a_ladder_goes_rung_by_rung_over_its_records(tmp_path: Path) -> None:
+    """A ladder's ``best(k)`` (``validate --top``) reads the records of every rung, not the
+    population (with the paper's selection it is the warm start alone): the highest rung
+    first, each candidate once and at its highest rung, NSGA-II order within a rung, the
+    warm start left out; a run opened for reading gives the live run's answer."""
+    c = config(generations=5)
+    warm = fingerprint(sac()).digest
+    with RunStore.create(tmp_path / "run", c.to_dict()) as store:
+        evo = LadderEvolution(c, store=store)
+        result = evo.run()
+        assert {key_fingerprint(i.key) for i in result.population} == {warm}
+        best = evo.best(1000)
+        digests = [key_fingerprint(i.key) for i in best]
+        assert len(best) > 1 and len(set(digests)) == len(digests) and warm not in digests
+        rungs = [evo.rungs.rung_of(i.key) for i in best]
+        reached: dict[str, int] = {}
+        for e in store.evaluations("train"):
+            if not e.key.startswith("invalid:"):
+                d = key_fingerprint(e.key)
+                reached[d] = max(reached.get(d, 0), evo.rungs.rung_of(e.key))
+        highest = max(r for d, r in reached.items() if d != warm)
+        assert rungs == sorted(rungs, reverse=True) and rungs[0] == highest >= 2
+        assert all(evo.rungs.rung_of(i.key) == reached[key_fingerprint(i.key)] for i in best)
+        for k in set(rungs):
+            at_k = [i for i in best if evo.rungs.rung_of(i.key) == k]
+            order = promotion_order(at_k, len(at_k))
+            assert order == list(range(len(at_k)))  # already in NSGA-II order
+        assert [i.key for i in evo.best(3)] == [i.key for i in best[:3]]
+        assert [i.key for i in open_run(store).best(3)] == [i.key for i in best[:3]]
 
 
 def test_without_a_ladder_nothing_changes() -> None:

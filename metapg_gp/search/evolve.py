@@ -29,6 +29,7 @@ from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
 from metapg_gp.search.counts import LOG_COUNTS, Counts, count_of
 from metapg_gp.search.keys import key_fingerprint
+from metapg_gp.search.ladder import promotion_order
 from metapg_gp.search.loop import (
     NSGA2Loop,
     as_individual,
@@ -367,14 +368,44 @@ class Evolution:
         """The rest of checkpoint ``g``: here the offspring Q_g, evaluated."""
         self.offspring = [self.individual(m) for m in self.store.members(g, "offspring")]
 
-    def _reference(self) -> EvalResult | None:
+    def _warm_digest(self) -> str | None:
         from metapg_gp.genome.fingerprint import fingerprint
         from metapg_gp.zoo import get_loss
 
-        digest = fingerprint(get_loss(self.config.warm_start)).digest
+        return fingerprint(get_loss(self.config.warm_start)).digest
+
+    def _reference(self) -> EvalResult | None:
+        digest = self._warm_digest()
         stored = None if digest is None else self.store.get_evaluation(
             self.evaluation.spec.key(digest))
         return None if stored is None else stored.record
+
+    def best(self, k: int) -> list[Any]:
+        """The ``k`` best distinct candidates other than the warm start (``metapg validate
+        --top``): the usable members of :attr:`final_population`, one per fingerprint, in
+        NSGA-II order (front, then crowding; :func:`~metapg_gp.search.ladder.promotion_order`).
+        The warm start is left out because validation always re-scores it as the reference;
+        copies are left out because a population can hold many of one loss (with the paper's
+        selection, warm-start SAC's copies can fill it)."""
+        return self._best_of([self.final_population], k)
+
+    def _best_of(self, groups: Sequence[Sequence[Any]], k: int) -> list[Any]:
+        """The first ``k`` of :meth:`best`'s order over ``groups`` taken one after the other
+        (a better group first): each candidate counts in the first group that holds it."""
+        seen: set[str | None] = {self._warm_digest()}
+        out: list[Any] = []
+        for group in groups:
+            distinct: dict[str, Any] = {}
+            for ind in group:
+                digest = key_fingerprint(ind.key)
+                if digest not in seen:
+                    distinct.setdefault(digest, ind)
+            seen |= set(distinct)
+            usable = [ind for ind in distinct.values() if self.usable(ind)]
+            out += [usable[i] for i in promotion_order(usable, k - len(out))]
+            if len(out) >= k:
+                break
+        return out
 
     def front_at(self, evaluations: int) -> list[Any]:
         """The Pareto front of the run's first ``evaluations`` trainings (commit order;

@@ -99,6 +99,18 @@ class LadderEvolution(AsyncEvolution):
         raise ConfigError("a front at a budget needs a single-fidelity run; this run has a "
                           "fidelity ladder, whose front is its highest rung's")
 
+    def best(self, k: int) -> list[Any]:
+        """As :meth:`Evolution.best`, but over the run's records rather than its population
+        (a ladder's population can hold one loss while many candidates were promoted), rung
+        by rung, the highest first: each candidate at the highest rung it reached, ranked
+        only among the records of that rung (never across rungs), read from the store's
+        checkpoints (roles ``rung1``, ``rung2``, ...)."""
+        g = self.generation
+        groups = [[self.individual(m) for gen in range(g + 1)
+                   for m in self.store.members(gen, f"rung{r}")]
+                  for r in range(self.rungs.top, 0, -1)]
+        return self._best_of(groups, k)
+
     # --------------------------------------------------------------------- rungs
     def stratum(self, ind: Any) -> int:
         """The rung an individual stands on: that of its key (its candidate's highest rung)

@@ -52,7 +52,9 @@ def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None =
     Args:
         run_dir: The run directory.
         seeds: Number of validation seeds (default: the configured S_valid).
-        top: Re-evaluate the ``top`` best of the final population (NSGA-II order) instead.
+        top: Re-evaluate the ``top`` best distinct candidates instead
+            (:meth:`~metapg_gp.search.evolve.Evolution.best`: of the final population, or of
+            a ladder's records rung by rung).
         everyone: Re-evaluate the whole final population and the front (the paper's way).
         at: Re-evaluate the front of the run's first ``at`` trainings instead
             (:meth:`~metapg_gp.search.evolve.Evolution.front_at`: runs compared at one
@@ -80,7 +82,7 @@ def validate(run_dir: str | Path, *, seeds: int | None = None, top: int | None =
         elif top is not None:
             if top < 1:
                 raise ConfigError(f"--top must be at least 1, got {top}")
-            chosen = evo.loop.select(final, min(top, len(final)))  # a ladder: rung by rung
+            chosen = evo.best(top)
             selection = f"top {top}"
         else:
             chosen, selection = list(evo.front), "front"
