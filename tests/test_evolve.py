@@ -21,6 +21,7 @@ from metapg_gp.reports.exports import export_run
 from metapg_gp.reports.plots import plot_run
 from metapg_gp.reports.tables import show_run
 from metapg_gp.scoring.records import EvalResult, Status, failure_score, finite_scores
+from metapg_gp.scoring.stats import paired_difference, verdict
 from metapg_gp.scoring.surrogate import evaluate as surrogate
 from metapg_gp.search.config import SCHEDULES, SURROGATE_EVALUATOR, EvolutionConfig
 from metapg_gp.search.evolve import Callback, Evolution
@@ -271,6 +272,20 @@ def test_show_plot_and_phases(run_dir, tmp_path) -> None:
                    for r in store.evaluations("validate"))
     assert "valid f_perf_adj" in show_run(d)
     out = meta_test(d, "cartpole", member="best-performer")
+    text = show_run(d)  # held-out phases paired with SAC by seed, with verdicts
+    block = text[text.index("meta-validation, S_valid [1000, 1001, 1002]: seed-paired"):]
+    with RunStore.open(d, readonly=True) as store:
+        view = RunView(store)
+        assert view.reference is not None and view.reference.validation is not None
+        for m in view.validated:
+            rec, ref = m.validation, view.reference.validation
+            assert rec is not None
+            if not rec.status.failed:
+                want = paired_difference(rec.per_seed["f_perf"], ref.per_seed["f_perf"])
+                line = next(x for x in block.splitlines() if x.startswith(m.fingerprint[:10]))
+                assert (f" {want.value:+.3f} [{want.low:+.3f}, {want.high:+.3f}] "
+                        f"{verdict(want)}") in line
+    assert "meta-test on cartpole, seeds [2000, 2001] (best-performer)" in block
     export_run(d)
     assert out["seeds"] == [2000, 2001] and out["record"].env == "cartpole"
     pareto = json.loads((d / "pareto.json").read_text())

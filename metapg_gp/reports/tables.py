@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from metapg_gp.formulas import readable_many
+from metapg_gp.scoring import stats
+from metapg_gp.scoring.records import EvalResult
 from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.ladder import RUNG_LABEL as RUNG
 from metapg_gp.search.results import RunView
@@ -136,7 +138,57 @@ def table(view: RunView) -> str:
             lines.append(f"      {f}")
     if not view.members:
         lines.append("(empty front: no graph with finite scores yet)")
+    lines += paired(view)
     return "\n".join(lines)
+
+
+def _paired_cells(rec: EvalResult | None, ref: EvalResult, names: Sequence[str]) -> list[str]:
+    """Per objective: the seed-paired difference of its per-seed score (``f_perf`` for
+    ``f_perf_adj``: an adjusted score has no per-seed value) from ``ref``, with its
+    t-interval and verdict."""
+    cells = []
+    for n in names:
+        m = n.removesuffix("_adj")
+        if rec is None or rec.status.failed:
+            cells.append("failed" if rec is not None else "-")
+        elif m in rec.per_seed and m in ref.per_seed and rec.seeds == ref.seeds:
+            d = stats.paired_difference(rec.per_seed[m], ref.per_seed[m])
+            cells.append(f"{d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}] {stats.verdict(d)}")
+        else:
+            cells.append("-")
+    return cells
+
+
+def paired(view: RunView) -> list[str]:
+    """The held-out phases seed-paired against warm-start SAC on the same seeds: every
+    meta-validated candidate (not only the validated front) and every meta-test, each
+    objective's per-seed score as mean difference [95 % t-interval] and verdict (*holds*:
+    above SAC, *reversed*: below, else *unresolved at n = N*;
+    :func:`~metapg_gp.scoring.stats.verdict`). Empty before ``metapg validate``."""
+    ref = view.reference
+    if ref is None:
+        return []
+    blocks: list[tuple[str, list[tuple[str, EvalResult | None]], EvalResult | None]] = []
+    if view.validation is not None:
+        blocks.append((f"meta-validation, S_valid {view.validation['seeds']}",
+                       [(m.fingerprint, m.validation) for m in view.validated], ref.validation))
+    for t in view.tests:
+        blocks.append((f"meta-test on {t['env']}, seeds {t['seeds']} ({t['member']})",
+                       [(key_fingerprint(t["key"]),
+                         view.phase_record(key_fingerprint(t["key"]), "test", t["env"],
+                                           t["seeds"]))],
+                       view.phase_record(ref.fingerprint, "test", t["env"], t["seeds"])))
+    out = []
+    for title, rows, ref_rec in blocks:
+        if ref_rec is None or ref_rec.status.failed:
+            continue
+        head = ["fingerprint", *[f"Δ{n.removesuffix('_adj')} vs SAC" for n in view.names]]
+        body = [[fp[:10], *_paired_cells(rec, ref_rec, view.names)] for fp, rec in rows]
+        widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
+        out += ["", f"{title}: seed-paired against warm-start SAC (mean [95 % t-interval], "
+                    "verdict)", "  ".join(h.ljust(w) for h, w in zip(head, widths))]
+        out += ["  ".join(x.ljust(w) for x, w in zip(r, widths)) for r in body]
+    return out
 
 
 def _columns(lines: Sequence[Mapping[str, str]]) -> list[str]:
