@@ -338,11 +338,11 @@ def test_front_at_a_budget(run_dir, tmp_path) -> None:
         validate(d, seeds=2, at=7, top=3)
 
 
-def test_top_k_is_the_best_distinct_candidates_besides_the_warm_start(run_dir,
-                                                                     tmp_path) -> None:
+def test_top_k_is_the_best_distinct_candidates_the_warm_start_last(run_dir,
+                                                                  tmp_path) -> None:
     """``validate --top K`` re-scores K distinct candidates of the final population in
-    NSGA-II order, never a copy and never the warm start (it is validated as the reference
-    anyway)."""
+    NSGA-II order, never a copy, and the warm start (validated as the reference anyway) only
+    when fewer than K others remain."""
     from metapg_gp.genome.fingerprint import fingerprint
 
     src, _ = run_dir
@@ -354,15 +354,21 @@ def test_top_k_is_the_best_distinct_candidates_besides_the_warm_start(run_dir,
         final = evo.final_population
         copies = [copy.deepcopy(ind) for ind in final] * 3
         evo.population, evo.offspring = copies, []  # the final population: copies of each
-        distinct = {key_fingerprint(i.key) for i in final if evo.usable(i)} - {warm}
-        best = evo.best(len(distinct) + 5)
+        usable = {key_fingerprint(i.key) for i in final if evo.usable(i)}
+        distinct = usable - {warm}
+        best = evo.best(len(usable) + 5)
         digests = [key_fingerprint(i.key) for i in best]
-        assert len(digests) == len(set(digests)) and set(digests) == distinct
-        head = evo.best(2)
-        assert [i.key for i in head] == [i.key for i in best[:2]]
+        assert len(digests) == len(set(digests)) and set(digests) == usable
+        assert warm not in usable or digests[-1] == warm  # the warm start last
+        head = evo.best(len(distinct))
+        assert [i.key for i in head] == [i.key for i in best[:len(distinct)]]
+        assert warm not in {key_fingerprint(i.key) for i in head}
+        evo.population = [ind for ind in copies if key_fingerprint(ind.key) == warm]
+        if evo.population:  # only the warm start left: it is the one candidate
+            assert [key_fingerprint(i.key) for i in evo.best(3)] == [warm]
     entry = validate(d, seeds=2, top=2)
-    assert entry["selection"] == "top 2" and len(entry["members"]) == min(2, len(distinct))
-    assert all(key_fingerprint(k) != warm for k in entry["members"])
+    assert entry["selection"] == "top 2" and len(entry["members"]) == min(2, len(usable))
+    assert warm not in {key_fingerprint(k) for k in entry["members"]} or len(distinct) < 2
 
 
 def test_merge_repeats(run_dir, tmp_path) -> None:

@@ -263,14 +263,17 @@ def test_top_k_of_a_ladder_goes_rung_by_rung_over_its_records(tmp_path: Path) ->
     """A ladder's ``best(k)`` (``validate --top``) reads the records of every rung, not the
     population (with the paper's selection it is the warm start alone): the highest rung
     first, each candidate once and at its highest rung, NSGA-II order within a rung, the
-    warm start left out; a run opened for reading gives the live run's answer."""
+    warm start last (at its highest rung); a run opened for reading gives the live run's
+    answer."""
     c = config(generations=5)
     warm = fingerprint(sac()).digest
     with RunStore.create(tmp_path / "run", c.to_dict()) as store:
         evo = LadderEvolution(c, store=store)
         result = evo.run()
         assert {key_fingerprint(i.key) for i in result.population} == {warm}
-        best = evo.best(1000)
+        everyone = evo.best(1000)
+        assert key_fingerprint(everyone[-1].key) == warm
+        best = everyone[:-1]
         digests = [key_fingerprint(i.key) for i in best]
         assert len(best) > 1 and len(set(digests)) == len(digests) and warm not in digests
         rungs = [evo.rungs.rung_of(i.key) for i in best]
@@ -281,7 +284,8 @@ def test_top_k_of_a_ladder_goes_rung_by_rung_over_its_records(tmp_path: Path) ->
                 reached[d] = max(reached.get(d, 0), evo.rungs.rung_of(e.key))
         highest = max(r for d, r in reached.items() if d != warm)
         assert rungs == sorted(rungs, reverse=True) and rungs[0] == highest >= 2
-        assert all(evo.rungs.rung_of(i.key) == reached[key_fingerprint(i.key)] for i in best)
+        assert all(evo.rungs.rung_of(i.key) == reached[key_fingerprint(i.key)]
+                   for i in everyone)
         for k in set(rungs):
             at_k = [i for i in best if evo.rungs.rung_of(i.key) == k]
             order = promotion_order(at_k, len(at_k))

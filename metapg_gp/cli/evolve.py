@@ -171,8 +171,8 @@ def resume_cmd(
 def validate_cmd(
     run_dir: str = typer.Argument(..., help="Run directory."),
     seeds: int = typer.Option(None, "--seeds", help="Number of validation seeds (1000, ...)."),
-    top: int = typer.Option(None, "--top", help="Validate the K best distinct candidates "
-                            "besides the warm start (a ladder: rung by rung)."),
+    top: int = typer.Option(None, "--top", help="Validate the K best distinct candidates, "
+                            "the warm start last (a ladder: rung by rung)."),
     everyone: bool = typer.Option(False, "--all", help="Validate the final population and front."),
     at: int = typer.Option(None, "--at", help="Validate the front of the first N trainings "
                            "(compare runs at one budget)."),

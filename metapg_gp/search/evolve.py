@@ -381,19 +381,21 @@ class Evolution:
         return None if stored is None else stored.record
 
     def best(self, k: int) -> list[Any]:
-        """The ``k`` best distinct candidates other than the warm start (``metapg validate
-        --top``): the usable members of :attr:`final_population`, one per fingerprint, in
-        NSGA-II order (front, then crowding; :func:`~metapg_gp.search.ladder.promotion_order`).
-        The warm start is left out because validation always re-scores it as the reference;
-        copies are left out because a population can hold many of one loss (with the paper's
-        selection, warm-start SAC's copies can fill it)."""
+        """The ``k`` best distinct candidates (``metapg validate --top``): the usable members
+        of :attr:`final_population`, one per fingerprint, in NSGA-II order (front, then
+        crowding; :func:`~metapg_gp.search.ladder.promotion_order`), the warm start last:
+        only when fewer than ``k`` others remain (validation re-scores it as the reference
+        anyway). Copies are left out because a population can hold many of one loss (with the
+        paper's selection, warm-start SAC's copies can fill it)."""
         return self._best_of([self.final_population], k)
 
     def _best_of(self, groups: Sequence[Sequence[Any]], k: int) -> list[Any]:
         """The first ``k`` of :meth:`best`'s order over ``groups`` taken one after the other
         (a better group first): each candidate counts in the first group that holds it."""
-        seen: set[str | None] = {self._warm_digest()}
+        warm = self._warm_digest()
+        seen: set[str | None] = set()
         out: list[Any] = []
+        reference = None
         for group in groups:
             distinct: dict[str, Any] = {}
             for ind in group:
@@ -401,10 +403,14 @@ class Evolution:
                 if digest not in seen:
                     distinct.setdefault(digest, ind)
             seen |= set(distinct)
+            if warm in distinct:
+                reference = distinct.pop(warm)
             usable = [ind for ind in distinct.values() if self.usable(ind)]
             out += [usable[i] for i in promotion_order(usable, k - len(out))]
             if len(out) >= k:
-                break
+                return out
+        if reference is not None and self.usable(reference):
+            out.append(reference)
         return out
 
     def front_at(self, evaluations: int) -> list[Any]:
