@@ -183,7 +183,7 @@ def test_walker_rows_include_the_target_critic_reading_without_a_paper_value() -
 
 def test_an_interval_end_near_zero_keeps_its_sign() -> None:
     iv = stats.Interval(-0.0057, -0.0112, -0.00024, 4)
-    assert rp._fmt_interval(iv, signed=True) == "-0.006 [-0.011, -0.0002]"
+    assert stats.format_interval(iv, signed=True) == "-0.006 [-0.011, -0.0002]"
 
 
 def test_rows_on_other_seeds_are_not_paired() -> None:

@@ -171,20 +171,6 @@ def _fmt(x: float | None) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.3f}"
 
 
-def _fmt_end(x: float, signed: bool) -> str:
-    """Three decimals, more for a nonzero value that would round to 0 (so an interval's end
-    on one side of 0 never prints as 0)."""
-    digits = 3 if x == 0 or abs(x) >= 0.0005 else -math.floor(math.log10(abs(x)))
-    return f"{x:{'+' if signed else ''}.{digits}f}"
-
-
-def _fmt_interval(iv: stats.Interval, signed: bool = False) -> str:
-    value = f"{iv.value:{'+' if signed else ''}.3f}"
-    if not (math.isfinite(iv.low) and math.isfinite(iv.high)):
-        return value
-    return f"{value} [{_fmt_end(iv.low, signed)}, {_fmt_end(iv.high, signed)}]"
-
-
 def table_rows(table: Sequence[Cell]) -> list[dict[str, str]]:
     """One dict per row: ours beside the paper's for every score, the comparison with
     warm-start SAC on the same seeds and the verdict on the paper's direction (see
@@ -197,7 +183,7 @@ def table_rows(table: Sequence[Cell]) -> list[dict[str, str]]:
                 else "ok", "n": str(len(c.record.seeds))}
         for m in SCORES:
             st = c.ours.get(m)
-            for name, ours in ((m, _fmt_interval(st.mean) if st else "—"),
+            for name, ours in ((m, stats.format_interval(st.mean) if st else "—"),
                                (f"{m}_adj", _fmt(st.adjusted) if st else "—")):
                 p = getattr(c.paper, name) if c.paper else None
                 line[f"{name} paper"], line[f"{name} ours"] = _fmt(p), ours
@@ -211,7 +197,7 @@ def table_rows(table: Sequence[Cell]) -> list[dict[str, str]]:
             line[f"{m} paper"] = _fmt(p)
         comp = compare(c, ref)
         for m in SCORES:
-            line[f"Δ{m} vs SAC (paired)"] = _fmt_interval(comp[m].diff, signed=True) \
+            line[f"Δ{m} vs SAC (paired)"] = stats.format_interval(comp[m].diff, signed=True) \
                 if m in comp else "—"
             line[f"P({m} > SAC)"] = _fmt(comp[m].p_improvement) if m in comp else "—"
         line["paper's direction"], line["verdict"] = direction(c, ref)
@@ -298,7 +284,7 @@ def protocol_lines(env: str, study: Sequence[ProtocolCell], kappa: float) -> lis
         else:
             for m in SCORES:
                 st = row_stats(rec.per_seed[m], kappa)
-                line[m], line[f"{m} std"] = _fmt_interval(st.mean), _fmt(st.std)
+                line[m], line[f"{m} std"] = stats.format_interval(st.mean), _fmt(st.std)
                 line[f"{m}_adj"] = _fmt(st.adjusted)
             dist = math.hypot(rec.scores["f_perf"] - paper.f_perf,
                               rec.scores["f_gen"] - paper.f_gen)

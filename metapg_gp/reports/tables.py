@@ -129,11 +129,11 @@ def table(view: RunView) -> str:
                              + ([f"= zoo {zoo}"] if zoo is not None else [])
                              + ([f"rung {rung}"] if rung is not None else [])))
         rows.append(row)
-    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
-    lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)))
+    aligned = _aligned([head, *rows])
+    lines.append(aligned[0])
     shown = ([ref] if ref is not None else []) + view.members
-    for row, forms in zip(rows, readable_many([m.graph for m in shown])):
-        lines.append("  ".join(x.ljust(w) for x, w in zip(row, widths)))
+    for line, forms in zip(aligned[1:], readable_many([m.graph for m in shown])):
+        lines.append(line)
         for f in forms.values():
             lines.append(f"      {f}")
     if not view.members:
@@ -153,7 +153,7 @@ def _paired_cells(rec: EvalResult | None, ref: EvalResult, names: Sequence[str])
             cells.append("failed" if rec is not None else "-")
         elif m in rec.per_seed and m in ref.per_seed and rec.seeds == ref.seeds:
             d = stats.paired_difference(rec.per_seed[m], ref.per_seed[m])
-            cells.append(f"{d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}] {stats.verdict(d)}")
+            cells.append(f"{stats.format_interval(d, signed=True)} {stats.verdict(d)}")
         else:
             cells.append("-")
     return cells
@@ -184,11 +184,15 @@ def paired(view: RunView) -> list[str]:
             continue
         head = ["fingerprint", *[f"Δ{n.removesuffix('_adj')} vs SAC" for n in view.names]]
         body = [[fp[:10], *_paired_cells(rec, ref_rec, view.names)] for fp, rec in rows]
-        widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
         out += ["", f"{title}: seed-paired against warm-start SAC (mean [95 % t-interval], "
-                    "verdict)", "  ".join(h.ljust(w) for h, w in zip(head, widths))]
-        out += ["  ".join(x.ljust(w) for x, w in zip(r, widths)) for r in body]
+                    "verdict)", *_aligned([head, *body])]
     return out
+
+
+def _aligned(rows: Sequence[Sequence[str]]) -> list[str]:
+    """Rows of cells as lines, each column padded to its widest cell."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return ["  ".join(x.ljust(w) for x, w in zip(r, widths)) for r in rows]
 
 
 def _columns(lines: Sequence[Mapping[str, str]]) -> list[str]:

@@ -96,6 +96,22 @@ def paired_difference(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.n
     return mean_interval(a - b, level)
 
 
+def _format_end(x: float, signed: bool) -> str:
+    """Three decimals, more for a nonzero value that would round to 0 (so an interval's end
+    on one side of 0 never prints as 0)."""
+    digits = 3 if x == 0 or abs(x) >= 0.0005 else -math.floor(math.log10(abs(x)))
+    return f"{x:{'+' if signed else ''}.{digits}f}"
+
+
+def format_interval(iv: Interval, signed: bool = False) -> str:
+    """``value [low, high]`` with three decimals (signed: a difference), the value alone when
+    the ends are not finite (n < 2)."""
+    value = f"{iv.value:{'+' if signed else ''}.3f}"
+    if not (math.isfinite(iv.low) and math.isfinite(iv.high)):
+        return value
+    return f"{value} [{_format_end(iv.low, signed)}, {_format_end(iv.high, signed)}]"
+
+
 def verdict(diff: Interval) -> str:
     """``holds`` (interval above 0), ``reversed`` (below 0) or ``unresolved at n = N``."""
     if diff.low > 0.0:

@@ -393,7 +393,7 @@ class Evolution:
         """The first ``k`` of :meth:`best`'s order over ``groups`` taken one after the other
         (a better group first): each candidate counts in the first group that holds it."""
         warm = self._warm_digest()
-        seen: set[str | None] = set()
+        seen: set[str] = set()
         out: list[Any] = []
         reference = None
         for group in groups:

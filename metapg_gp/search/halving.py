@@ -105,11 +105,14 @@ class LadderEvolution(AsyncEvolution):
         by rung, the highest first: each candidate at the highest rung it reached, ranked
         only among the records of that rung (never across rungs), read from the store's
         checkpoints (roles ``rung1``, ``rung2``, ...)."""
-        g = self.generation
-        groups = [[self.individual(m) for gen in range(g + 1)
-                   for m in self.store.members(gen, f"rung{r}")]
+        groups = [[self.individual(m) for m in self._rung_members(r, self.generation)]
                   for r in range(self.rungs.top, 0, -1)]
         return self._best_of(groups, k)
+
+    def _rung_members(self, k: int, g: int) -> list[Member]:
+        """R_k as it was at checkpoint ``g``: the candidates that joined it in checkpoints
+        0..g, in order (roles ``rung1``, ``rung2``, ...)."""
+        return [m for gen in range(g + 1) for m in self.store.members(gen, f"rung{k}")]
 
     # --------------------------------------------------------------------- rungs
     def stratum(self, ind: Any) -> int:
@@ -250,14 +253,13 @@ class LadderEvolution(AsyncEvolution):
             front.items = [self.individual(m) for m in self.store.members(g, f"front{k}")]
             front.keys = [ind.fitness for ind in reversed(front.items)]
         if self._resumable:
-            for gen in range(g + 1):
-                for k in self.records:
-                    for m in self.store.members(gen, f"rung{k}"):
-                        stored = self.store.get_evaluation(m.key)
-                        if stored is None:
-                            raise StoreError(f"{self.store.path}: evaluation {m.key[:16]} "
-                                             "is missing")
-                        self._enter(m.key, stored.record, m.graph_json)
+            for k in self.records:
+                for m in self._rung_members(k, g):
+                    stored = self.store.get_evaluation(m.key)
+                    if stored is None:
+                        raise StoreError(f"{self.store.path}: evaluation {m.key[:16]} is "
+                                         "missing")
+                    self._enter(m.key, stored.record, m.graph_json)
             self._joined = {k: [] for k in self.records}
         self.front = self._top_front()
         super()._restored(g)
