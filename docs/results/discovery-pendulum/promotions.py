@@ -3,7 +3,9 @@ checkpoint, the hurdle's scores (rung 0), each candidate that reached
 rung 2, its S_train score on rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same
 budget), its seed-paired difference from warm-start SAC on rung 2 (per-seed f_perf and f_gen,
 the same 10 seeds; t-interval and verdict of ``metapg_gp.scoring.stats``), and its formula's
-diff against SAC.
+diff against SAC. After ``metapg validate``: each validated loss's per-seed f_perf on S_valid
+with its count of poor seeds (below 0.8), and, for losses whose validation scores are equal,
+the largest difference between their fingerprint gradients (a fingerprint that split one loss).
 
 Run (read-only on the store; safe while the run goes on):
     python docs/results/discovery-pendulum/promotions.py docs/results/discovery-pendulum/run
@@ -11,10 +13,11 @@ Run (read-only on the store; safe while the run goes on):
 
 from __future__ import annotations
 
+import itertools
 import sys
 
 from metapg_gp.formulas import diff, format_diff
-from metapg_gp.genome.fingerprint import fingerprint
+from metapg_gp.genome.fingerprint import fingerprint, gradients
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.budgets import get_budget
 from metapg_gp.scoring.stats import paired_difference, verdict
@@ -93,7 +96,32 @@ def main(run_dir: str) -> None:
         if fp != warm:
             graph = LossGraph.from_json(graphs[fp])
             print(f"\n{fp[:10]} against SAC:\n" + format_diff(diff(graph)))
+    validation_lines(run_dir)
 
+
+POOR = 0.8  # a poorly trained seed: SAC's f_perf is 0.91-0.93 on a good one
+
+
+def validation_lines(run_dir: str) -> None:
+    """Per-seed f_perf of every validated loss, and fingerprints that split one loss."""
+    with RunStore.open(run_dir, readonly=True) as store:
+        stored = list(store.evaluations("validate"))
+    if not stored:
+        return
+    print(f"\nmeta-validation, per-seed f_perf (seeds {stored[0].record.seeds}; poor: below "
+          f"{POOR}):")
+    same: dict[tuple[float, ...], list[tuple[str, str]]] = {}
+    for e in stored:
+        f = e.record.per_seed.get("f_perf", [])
+        print(f"{e.record.fingerprint[:10]}   " + " ".join(f"{x:.3f}" for x in f)
+              + f"   poor {sum(x < POOR for x in f)}")
+        same.setdefault(tuple(f), []).append((e.record.fingerprint or "", e.graph_json))
+    for group in (g for g in same.values() if len(g) > 1):
+        grads = {fp: gradients(LossGraph.from_json(j)) for fp, j in group}
+        for a, b in itertools.combinations(grads, 2):
+            gap = max(float(abs(grads[a][i] - grads[b][i]).max()) for i in (0, 1))
+            print(f"equal per-seed scores, {a[:10]} and {b[:10]}: their fingerprint "
+                  f"gradients differ by at most {gap:.2g}")
 
 if __name__ == "__main__":
     main(sys.argv[1])
