@@ -20,11 +20,12 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
+from metapg_gp.errors import ConfigError
 from metapg_gp.reports import reproduce as rp
 from metapg_gp.reports.paper import reported_scores, reported_transfer
 from metapg_gp.scoring import stats
 from metapg_gp.scoring.records import EvalResult
-from metapg_gp.search.cells import default_rows
+from metapg_gp.search.cells import Row, baseline_rows, default_rows, select_rows
 from metapg_gp.status import Status
 
 runner = CliRunner()
@@ -179,6 +180,20 @@ def test_walker_rows_include_the_target_critic_reading_without_a_paper_value() -
     assert reading.loss == "walker_gen_targ" and reading.selected_for is None
     assert "not the printed equation" in reading.note
     assert "walker_gen_targ" not in {r.key for r in default_rows("cartpole")}
+
+
+def test_rows_keep_every_baseline_named_on_the_command_line() -> None:
+    paper, ppo = default_rows("pendulum"), baseline_rows(["sb3-ppo"])
+
+    def keys(rows: list[Row]) -> list[str]:
+        return [r.key for r in rows]
+
+    assert keys(select_rows(paper, ppo, ["sac"], "pendulum")) == ["sac", "sb3-ppo"]
+    assert keys(select_rows(paper, ppo, ["sb3-ppo", "sac"], "pendulum")) == ["sb3-ppo", "sac"]
+    assert keys(select_rows(paper, ppo, [], "pendulum")) == [*keys(paper), "sb3-ppo"]
+    assert keys(select_rows(paper, [], ["gen"], "pendulum")) == ["gen"]
+    with pytest.raises(ConfigError, match="unknown or unavailable rows \\['sb3-sac'\\]"):
+        select_rows(paper, ppo, ["sb3-sac"], "pendulum")
 
 
 def test_an_interval_end_near_zero_keeps_its_sign() -> None:

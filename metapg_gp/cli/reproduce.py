@@ -43,7 +43,8 @@ def scores_cmd(
     env: str = typer.Option(None, "--env", help="pendulum, cartpole, walker (ant, humanoid)."),
     seeds: int = typer.Option(10, "--seeds", help="Meta-validation seeds 1000, 1001, ..."),
     rows: str = typer.Option(None, "--rows", help="Comma-separated rows (default: all that "
-                                                  "exist): sac, perf, gen, hpt-perf, hpt-gen."),
+                                                  "exist): sac, perf, gen, hpt-perf, hpt-gen; "
+                                                  "--baselines rows are always added."),
     budget: str = typer.Option("paper", "--budget", help="Training budget."),
     protocol: str = typer.Option(None, "--protocol", help="Episode-length protocol."),
     baselines: str = typer.Option(None, "--baselines", help="Untuned baseline rows too: "
@@ -70,7 +71,13 @@ def scores_cmd(
     from metapg_gp.errors import ConfigError
     from metapg_gp.reports import reproduce as rp
     from metapg_gp.search.backends import make_backend
-    from metapg_gp.search.cells import Reproduction, baseline_rows, default_rows, default_seeds
+    from metapg_gp.search.cells import (
+        Reproduction,
+        baseline_rows,
+        default_rows,
+        default_seeds,
+        select_rows,
+    )
 
     if from_cells:
         cells_env, cell_rows, records = rp.load_cells(from_cells)
@@ -93,17 +100,10 @@ def scores_cmd(
         if study.env != env:
             raise ConfigError(f"--tuning {d} tuned {study.loss} on {study.env}, not {env}")
         tuned[study.loss] = chosen_configs(d)
-    all_rows = default_rows(env, tuned) + baseline_rows(
-        [b.strip() for b in (baselines or "").split(",") if b.strip()])
-    chosen = all_rows
-    if rows:
-        want = [r.strip() for r in rows.split(",") if r.strip()]
-        known = {r.key: r for r in all_rows}
-        missing = [w for w in want if w not in known]
-        if missing:
-            raise ConfigError(f"unknown or unavailable rows {missing} for {env}; available: "
-                                 f"{', '.join(known)} (hpt-* need --tuning)")
-        chosen = [known[w] for w in want]
+    chosen = select_rows(
+        default_rows(env, tuned),
+        baseline_rows([b.strip() for b in (baselines or "").split(",") if b.strip()]),
+        [r.strip() for r in (rows or "").split(",") if r.strip()], env)
     run = Path(run_dir or f"runs/reproduce-{env}")
     dest = Path(out) if out else run
     with make_backend(backend, workers=workers, address=address) as be, \

@@ -76,6 +76,25 @@ def baseline_rows(names: Sequence[str]) -> list[Row]:
     return [Row(n, f"{n} untuned", "sac", algorithm=n, note=BASELINE_ROWS[n]) for n in names]
 
 
+def select_rows(paper_rows: Sequence[Row], baselines: Sequence[Row], wanted: Sequence[str],
+                env: str) -> list[Row]:
+    """The rows a reproduction trains: ``wanted`` among ``paper_rows`` (all when empty),
+    then every baseline asked for, even when ``wanted`` leaves it out (``--rows sac
+    --baselines sb3-ppo`` trains SAC and PPO: a baseline named on the command line is never
+    dropped). A baseline named in ``wanted`` too keeps its place there.
+
+    Raises:
+        ConfigError: For a wanted row that is neither a paper row of ``env`` nor a baseline.
+    """
+    known = {r.key: r for r in [*paper_rows, *baselines]}
+    missing = [w for w in wanted if w not in known]
+    if missing:
+        raise ConfigError(f"unknown or unavailable rows {missing} for {env}; available: "
+                          f"{', '.join(known)} (hpt-* need --tuning)")
+    chosen = [known[w] for w in wanted] if wanted else list(paper_rows)
+    return chosen + [b for b in baselines if b not in chosen]
+
+
 def default_rows(env: str, tuning: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None
                  ) -> list[Row]:
     """The paper rows that exist here for ``env``, and a pair of tuned rows per tuning.
