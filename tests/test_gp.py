@@ -236,6 +236,9 @@ def test_a_killed_benchmark_resumes_from_its_finished_runs(tmp_path: Path) -> No
     lines = tree.read_text().splitlines(keepends=True)
     assert len(lines) == 3  # header and two runs
     tree.write_text(lines[0] + lines[1] + lines[2][:25])  # killed while writing run 2
+    partial = runner.invoke(app, ["bench", "gp", "--merge", str(killed)])  # its finished runs
+    assert partial.exit_code == 0, partial.output
+    assert re.search(r"successes over all functions: tree \d/1\n", partial.output)
     resumed = runner.invoke(app, [*command, "--out", str(tmp_path / "killed")])
     assert resumed.exit_code == 0, resumed.output
     assert re.search(r"nguyen-1\s+tree .*\(1 runs from .*nguyen-1__tree__\w+\.csv\)",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -185,12 +186,18 @@ def read_runs(paths: Sequence[str | Path]) -> list[RunResult]:
     """The runs of ``runs.csv`` files (:func:`write_csv` of :class:`RunResult` rows), in order.
 
     Args:
-        paths: The files (e.g. of two processes that ran different functions).
+        paths: The files (e.g. of two processes that ran different functions), or folders
+            whose ``*.csv`` files are read in name order (a benchmark's ``OUT/cells/``, so
+            that a benchmark still running can be reported on its finished runs). A last row
+            cut short by a kill is dropped, as the run log drops it.
     """
     out = []
     for path in paths:
-        with Path(path).open(newline="") as f:
-            out += [parse_run(row) for row in csv.DictReader(f)]
+        path = Path(path)
+        for file in sorted(path.glob("*.csv")) if path.is_dir() else [path]:
+            text = file.read_text()
+            text = text[:text.rfind("\n") + 1]  # whole rows only
+            out += [parse_run(row) for row in csv.DictReader(io.StringIO(text, newline=""))]
     return out
 
 

@@ -107,7 +107,8 @@ class Args:
     grid_tree_populations: tuple[int, ...] = (100, 500)
     """--part settings: tree populations tried"""
     merge: str = ""
-    """runs.csv files of earlier runs, comma-separated: report them together, run nothing"""
+    """runs.csv files of earlier runs or folders of them (a running benchmark's OUT/cells),
+    comma-separated: report their finished runs together, run nothing"""
     out: str = ""
     """directory for the outputs (empty: print only); each finished run is kept in OUT/cells/
     and a later command with the same --out reuses the runs of the same settings (resume)"""
