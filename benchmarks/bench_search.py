@@ -143,7 +143,7 @@ def _run(config: Any, backend: Any, seconds: float | None = None) -> dict[str, A
 
     with tempfile.TemporaryDirectory() as d:
         store = RunStore.create(Path(d) / "run", config.to_dict())
-        callbacks = [] if seconds is None else [_WallClock(seconds)]
+        callbacks: list[Any] = [] if seconds is None else [_WallClock(seconds)]  # duck-typed
         loop = loop_class(config)(config, store=store, backend=backend, callbacks=callbacks)
         began, start = time.time(), time.monotonic()
         loop.run()
@@ -456,7 +456,7 @@ def _plot_methods(res: dict[str, Any], path: Path, args: Args) -> Path:
     ax = fig.add_subplot(1, 2, 1)
     grid = np.arange(0, args.evaluations + 1)
     for i, (method, runs) in enumerate(res.items()):
-        curves = np.array([[_hv_at(r["log"], x) for x in grid] for r in runs])
+        curves = np.array([[_hv_at(r["log"], float(x)) for x in grid] for r in runs])
         ax.plot(grid, curves.mean(axis=0), color=f"C{i}", lw=1.5,
                 label=f"{method} (mean of {len(runs)})")
         ax.fill_between(grid, curves.min(axis=0), curves.max(axis=0), color=f"C{i}", alpha=0.15)

@@ -31,7 +31,7 @@ import functools
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from metapg_gp.genome.compile import CompiledGraph
 from metapg_gp.genome.graph import GraphError, LossGraph
@@ -49,6 +49,11 @@ from metapg_gp.search.nsga import deap_classes, tournament
 from primitives.symbolic import LANGUAGE, LANGUAGE_CONSTANTS
 
 from .evaluations import Evaluations, fitness_error
+
+if TYPE_CHECKING:
+    import torch
+
+    from primitives.symbolic import RegressionContext
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,10 @@ def expression_key(graph: LossGraph, evals: Evaluations) -> int:
     return int(known)
 
 
+def _predict(graph: LossGraph, ctx: RegressionContext) -> torch.Tensor:
+    return CompiledGraph(graph).output("y", ctx)
+
+
 def _describe(graph: LossGraph) -> str:
     try:
         return str(to_trees(graph)["y"])
@@ -121,8 +130,8 @@ def run_dag(evals: Evaluations, settings: DagSettings, seed: int) -> int:
         for ind in batch:
             if evals.done:  # the rest stays unevaluated; the run stops at the generation's end
                 return
-            errors = evals.score(key(ind), lambda ctx, ind=ind: CompiledGraph(ind).output("y", ctx),
-                                 lambda ind=ind: _describe(ind))
+            errors = evals.score(key(ind), functools.partial(_predict, ind),
+                                 functools.partial(_describe, ind))
             ind.fitness.values = (fitness_error(errors), float(len(ind.active())))
 
     mu = settings.population

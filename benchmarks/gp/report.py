@@ -13,6 +13,7 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .methods import RunResult
 
@@ -213,7 +214,7 @@ def parse_run(row: dict[str, str]) -> RunResult:
 _FIELD_TYPES = {f.name: str(f.type) for f in dataclasses.fields(RunResult)}
 
 
-def _parse(text: str, kind: str) -> object:
+def _parse(text: str, kind: str) -> Any:
     """A CSV cell as the field's type (``int | None`` empty is None)."""
     if kind == "str":
         return text

@@ -44,7 +44,7 @@ from __future__ import annotations
 import shlex
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -165,7 +165,7 @@ def _settings_part(args: Args, functions: list[str], methods: list[str]) -> int:
     print(f"settings search on {', '.join(functions)}: {args.runs} runs x {args.budget} "
           f"evaluations per grid point; {sum(len(g) for g in grids.values())} points")
 
-    def cell(function: str, method: str, point: dict[str, int]) -> list[RunResult]:
+    def cell(function: str, method: str, point: Mapping[str, int]) -> list[RunResult]:
         settings = method_settings(method, _defaults(args), {method: point}, args.constants)
         return _runs(function, method, settings, args, _log(function, method, settings, args))[0]
 
@@ -204,11 +204,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bad:
         raise SystemExit(f"unknown method {bad[0]!r}; expected one of: {', '.join(METHODS)}")
     if args.merge:
-        results = report.read_runs(args.merge.split(","))
+        merged = report.read_runs(args.merge.split(","))
         cells: dict[tuple[str, str], list[RunResult]] = {}
-        for r in results:
+        for r in merged:
             cells.setdefault((r.function, r.method), []).append(r)
-        _report(results, [report.summarize(c) for c in cells.values()], args, None)
+        _report(merged, [report.summarize(c) for c in cells.values()], args, None)
         return 0
     functions = _functions(args)
     register_symbolic()
@@ -219,8 +219,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"symbolic regression, {args.runs} runs x {args.budget} evaluations, hit < "
           f"{args.hit} on every point, a run stops after {args.max_candidates} x budget "
           f"candidates; constants: {'yes' if args.constants else 'no'}")
-    for m, s in plan.items():
-        print(f"  {m}: {s}" + (f"  (from {args.settings})" if m in chosen else ""))
+    for m, setting in plan.items():
+        print(f"  {m}: {setting}" + (f"  (from {args.settings})" if m in chosen else ""))
     wall, cpu = time.perf_counter(), time.process_time()
     results: list[RunResult] = []
     summaries: list[report.Summary] = []
@@ -231,9 +231,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 cell, reused = _runs(function, method, plan[method], args, log)
                 results += cell
                 summaries.append(report.summarize(cell))
-                s = summaries[-1]
-                print(f"  {function:<15} {method:<10} {s.successes}/{s.runs} successes, "
-                      f"median best RMSE {s.median_best_rmse:.3g}, {s.cpu_s:.0f} CPU s"
+                last = summaries[-1]
+                print(f"  {function:<15} {method:<10} {last.successes}/{last.runs} successes, "
+                      f"median best RMSE {last.median_best_rmse:.3g}, {last.cpu_s:.0f} CPU s"
                       + (f" ({reused} runs from {log.path})" if log and reused else ""),
                       flush=True)
     _report(results, summaries, args,
@@ -277,4 +277,3 @@ def _report(results: list[RunResult], summaries: list[report.Summary], args: Arg
         print(f"wrote {out}/runs.csv, summary.csv, table.md, success_and_error.png")
     print(f"\nre-run: {_rerun(args)}")
     sys.stdout.flush()
-    return 0
