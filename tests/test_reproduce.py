@@ -229,6 +229,9 @@ def test_table_from_cells_file_trains_nothing(tmp_path: Path) -> None:
     bad = runner.invoke(app, ["reproduce", "scores", "--from-cells", str(path), "--env",
                               "cartpole"])
     assert bad.exit_code == 2 and "holds cells of pendulum" in bad.output
+    ignored = runner.invoke(app, ["reproduce", "scores", "--from-cells", str(path), "--rows",
+                                  "sac", "--workers", "2"])  # would be silently ignored
+    assert ignored.exit_code == 2 and "--rows, --workers choose what to train" in ignored.output
 
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"

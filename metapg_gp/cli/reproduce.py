@@ -80,6 +80,13 @@ def scores_cmd(
     )
 
     if from_cells:
+        training = {"--rows": rows, "--protocol": protocol, "--baselines": baselines,
+                    "--tuning": tuning, "--workers": workers, "--address": address,
+                    "--run-dir": run_dir}
+        ignored = [name for name, value in training.items() if value]
+        if ignored:
+            raise ConfigError(f"{', '.join(ignored)} choose what to train; --from-cells trains "
+                              "nothing and rebuilds the whole table of its file")
         cells_env, cell_rows, records = rp.load_cells(from_cells)
         if env is not None and env != cells_env:
             raise ConfigError(f"--env {env}, but {from_cells} holds cells of {cells_env}")
