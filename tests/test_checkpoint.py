@@ -91,6 +91,25 @@ def test_envs_that_unpickle_fresh_are_refused(tmp_path: Path) -> None:
     assert not list(tmp_path.iterdir())
 
 
+def test_a_checkpoint_of_a_dm_control_env_loads_headless(tmp_path: Path) -> None:
+    """Unpickling a dm_control env imports dm_control by name, outside the env factory's
+    headless import: load() must keep MUJOCO_GL=disable then, or dm_control loads GLFW (and
+    tries a display) in the process that resumes."""
+    spec = get_budget("quick").spec("cartpole")
+    trainer = LockstepTrainer("sac", partial(ev._make_env, spec), [0],
+                              spec.hyperparams.with_(hidden=(16, 16)), buffer_capacity=100)
+    checkpoint.save(trainer, tmp_path / "c.pt", {"run": 1})
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    code = ("import os, sys\n"
+            "from metapg_gp.train import checkpoint\n"
+            f"assert checkpoint.load({str(tmp_path / 'c.pt')!r}, {{'run': 1}}) is not None\n"
+            "print('dm_control' in sys.modules, 'glfw' in sys.modules, 'MUJOCO_GL' in os.environ)")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "False", "False"], out.stdout + out.stderr
+
+
 def test_interrupted_evaluation_resumes_to_the_uninterrupted_record(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     plain = ev.evaluate("sac", "pendulum", [0, 1], TINY)

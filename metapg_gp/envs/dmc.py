@@ -6,8 +6,9 @@ the domain's own ``Physics`` and task class. With the training value the edit re
 default numbers, so the env equals ``dm_control.suite.load(domain, task)``.
 
 dm_control is imported inside functions only, with ``MUJOCO_GL=disable`` during its first
-import unless the user set it (rendering is never used); importing this module does no work
-and changes no global state.
+import unless the user set it (:func:`headless`; rendering is never used, and without it
+dm_control would load and initialize GLFW); importing this module does no work and changes no
+global state.
 """
 
 from __future__ import annotations
@@ -36,9 +37,12 @@ WALKER_MOVE_SPEED = {"walk": 1.0, "stand": 0.0}  # suite.walker._WALK_SPEED; sta
 
 
 @contextlib.contextmanager
-def _headless() -> Iterator[None]:
+def headless() -> Iterator[None]:
     """``MUJOCO_GL=disable`` while dm_control is first imported (it picks its renderer then),
-    unless the user set it; the process environment is restored afterwards."""
+    unless the user set it; the process environment is restored afterwards. Wrap anything
+    that may import dm_control first: building a domain here, and unpickling a training
+    checkpoint that holds one (:func:`metapg_gp.train.checkpoint.load`), which imports it by
+    name."""
     if "MUJOCO_GL" in os.environ:
         yield
         return
@@ -53,7 +57,7 @@ def _suite_module(domain: str) -> Any:
     if domain not in DOMAINS:
         raise ConfigError(f"unknown dm_control domain {domain!r}; expected one of: "
                           f"{', '.join(DOMAINS)}")
-    with _headless():
+    with headless():
         module = importlib.import_module(f"dm_control.suite.{domain}")
     return module
 

@@ -28,6 +28,7 @@ from typing import Any
 import torch
 from gymnasium.utils import EzPickle
 
+from metapg_gp.envs.dmc import headless
 from metapg_gp.train.lockstep import LockstepTrainer
 
 FORMAT = "metapg-train-checkpoint/1"
@@ -83,7 +84,8 @@ def load(path: str | Path, identity: dict[str, Any]
     if not path.is_file():
         return None
     try:
-        data = torch.load(path, weights_only=False)  # our own scratch file, never downloaded
+        with headless():  # unpickling a dm_control env imports dm_control (its renderer too)
+            data = torch.load(path, weights_only=False)  # our own scratch file, never downloaded
     except Exception:  # noqa: BLE001 - an unreadable checkpoint only means starting over
         return None
     if (not isinstance(data, dict) or data.get("format") != FORMAT
