@@ -8,6 +8,7 @@ import math
 import random
 import shutil
 from collections.abc import Sequence
+from typing import Any
 
 import pytest
 from deap import base, benchmarks, creator, tools
@@ -17,6 +18,7 @@ from hypothesis import strategies as st
 
 from metapg_gp.errors import ConfigError
 from metapg_gp.genome.graph import LossGraph, Node
+from metapg_gp.reports import plots
 from metapg_gp.reports.exports import export_run
 from metapg_gp.reports.plots import plot_run
 from metapg_gp.reports.tables import show_run
@@ -254,7 +256,7 @@ def test_whole_evolution_with_surrogate(run_dir) -> None:
     assert csv_lines[0].startswith("gen,evals,cache_hits") and len(csv_lines) == 10
 
 
-def test_show_plot_and_phases(run_dir, tmp_path) -> None:
+def test_show_plot_and_phases(run_dir, tmp_path, monkeypatch) -> None:
     d, result = run_dir
     text = show_run(d)
     assert "SAC" in text and "best-performer" in text and "L_" in text
@@ -262,6 +264,18 @@ def test_show_plot_and_phases(run_dir, tmp_path) -> None:
     lines = plot_run(d)
     assert (d / "population.png").stat().st_size > 0 and (d / "perturbation.png").exists()
     assert len(lines) == 3 and (d / "hypervolume.png").stat().st_size > 0
+    arm = tmp_path / "arm" / "run"  # another arm of the experiment, its curve beside d's
+    arm_cfg = config(population=4, generations=1, selection="distinct", mutation="active")
+    with RunStore.create(arm, arm_cfg.to_dict()) as store:
+        Evolution(arm_cfg, store=store).run()
+    drawn: dict[str, Any] = {}
+    with monkeypatch.context() as m:
+        m.setattr(plots, "plot_hypervolume", lambda curves, path, **kw: drawn.update(curves))
+        plot_run(d, compare=[arm])
+    label = f"arm/run: generational, distinct selection, active mutation, seed {arm_cfg.seed}"
+    assert list(drawn) == [f"{d.parent.name}/r: generational, paper selection, paper mutation, "
+                           f"seed {arm_cfg.seed}", label]
+    assert len(drawn[label]) == 2  # the arm's logbook: generations 0 and 1
     entry = validate(d, seeds=3)
     assert entry["seeds"] == [1000, 1001, 1002] and entry["members"]
     with RunStore.open(d) as store:

@@ -73,11 +73,17 @@ def envs_cmd() -> None:
 
 
 @user_errors
-def plot_cmd(run_dir: str = typer.Argument(..., help="Run directory.")) -> None:
-    """Write population.png (scores, front, SAC) and perturbation.png into the run directory."""
+def plot_cmd(
+    run_dir: str = typer.Argument(..., help="Run directory."),
+    compare: list[str] = typer.Option(  # noqa: B008
+        None, "--compare", help="Another run (repeatable) whose hypervolume curve is drawn "
+                                "beside this run's, e.g. another arm of the experiment."),
+) -> None:
+    """Write population.png (scores, front, SAC), perturbation.png and hypervolume.png into
+    the run directory."""
     from metapg_gp.reports.plots import plot_run
 
-    for line in plot_run(run_dir):
+    for line in plot_run(run_dir, compare or ()):
         typer.echo(line)
 
 

@@ -48,8 +48,9 @@ def new_figure(ncols: int, nrows: int = 1, width: float = 4.6, height: float = 3
     return fig
 
 
-def save_figure(fig: Any, path: str | Path) -> Path:
-    """Write ``fig`` to ``path`` (folders made, tight layout, 120 dpi); returns the path.
+def save_figure(fig: Any, path: str | Path, layout: bool = True) -> Path:
+    """Write ``fig`` to ``path`` (folders made, tight layout unless ``layout`` is False: the
+    caller laid it out, 120 dpi); returns the path.
 
     Raises:
         MetaPGError: one line when the file cannot be written.
@@ -57,7 +58,8 @@ def save_figure(fig: Any, path: str | Path) -> Path:
     out = Path(path)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig.tight_layout()
+        if layout:
+            fig.tight_layout()
         fig.savefig(out, dpi=120)
     except OSError as exc:
         raise MetaPGError(f"cannot write {out}: {exc.strerror}") from None
@@ -359,7 +361,7 @@ def plot_hypervolume(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: st
     data = {k: v for k, v in data.items() if v["hypervolume"]}
     if not data:
         raise MetaPGError("no hypervolume in the logbook (older runs lack it)")
-    fig = new_figure(2)
+    fig = new_figure(2, height=3.6 + 0.2 * len(data))
     for j, (key, label) in enumerate((("evaluations", "trained evaluations"),
                                       ("cpu_hours", "CPU-hours"))):
         ax = fig.add_subplot(1, 2, j + 1)
@@ -368,15 +370,29 @@ def plot_hypervolume(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: st
         ax.set_xlabel(label)
         ax.set_ylabel(f"front hypervolume (reference {reference})")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    return save_figure(fig, path)
+    fig.tight_layout(rect=(0, 0.05 * len(data), 1, 1))  # one legend under both panels
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", fontsize=7, frameon=False)
+    return save_figure(fig, path, layout=False)
 
 
-def plot_run(run_dir: str | Path) -> list[str]:
+def _arm(run_dir: Path, config: Any) -> str:
+    """A run's label on a comparison plot: its folder (with its parent: run folders are often
+    all named ``run``) and the search choices that differ between arms of one experiment."""
+    return (f"{run_dir.parent.name}/{run_dir.name}: {config.schedule}, {config.selection} "
+            f"selection, {config.mutation} mutation, seed {config.seed}")
+
+
+def plot_run(run_dir: str | Path, compare: Sequence[str | Path] = ()) -> list[str]:
     """Write ``population.png``, ``perturbation.png`` and ``hypervolume.png``; one message
-    line per output."""
+    line per output.
+
+    Args:
+        run_dir: The run.
+        compare: Other runs (arms of the same experiment, e.g. another selection rule) whose
+            hypervolume curves are drawn beside this run's on its ``hypervolume.png``.
+    """
     from metapg_gp.search.results import RunView
     from metapg_gp.search.store import RunStore
 
@@ -386,9 +402,13 @@ def plot_run(run_dir: str | Path) -> list[str]:
         pert = plot_perturbation(view, store.run_dir / "perturbation.png")
         out.append(f"wrote {pert}" if isinstance(pert, Path) else pert)
         c = view.config
+        curves = {_arm(store.run_dir, c) if compare else f"{c.schedule}, seed {c.seed}":
+                  store.logbook()}
+        for other in compare:
+            with RunStore.open(other, readonly=True) as arm:
+                curves[_arm(arm.run_dir, RunView(arm).config)] = arm.logbook()
         try:
-            hv = plot_hypervolume({f"{c.schedule}, seed {c.seed}": store.logbook()},
-                                  store.run_dir / "hypervolume.png",
+            hv = plot_hypervolume(curves, store.run_dir / "hypervolume.png",
                                   title=title_of(c.env, c.train_seeds, c.budget, c.protocol or ""))
             out.append(f"wrote {hv}")
         except MetaPGError as exc:
