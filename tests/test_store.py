@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
 import sqlite3
 
@@ -120,6 +121,31 @@ def _view(store: RunStore) -> list[object]:
 def _kinds(store: RunStore) -> set[str]:
     return {type(v).__name__ for table, column in PACKED
             for (v,) in store.db.execute(f"SELECT {column} FROM {table}").fetchall()}
+
+
+def test_a_store_replaced_under_its_writer_is_rescued_and_not_written(tmp_path) -> None:
+    """git stash / checkout of a tracked store writes a new file under a live writer, which
+    SQLite would go on writing unseen (the unlinked file): the writer saves what it has beside
+    it and refuses, in one line, to write more."""
+    path = tmp_path / "run" / "run.sqlite"
+    store = RunStore.create(path.parent, {"population": 4})
+    _fill(store, "a")
+    stale = tmp_path / "stale.sqlite"
+    stale.write_bytes(path.read_bytes())  # as git would: the file's bytes without its WAL
+    os.replace(stale, path)  # a new file (inode) at the store's path
+    with pytest.raises(StoreError, match="was replaced or deleted while this run wrote it"):
+        _fill(store, "b")
+    with pytest.raises(StoreError, match="replaced or deleted"):  # still refused, one rescue
+        store.set_meta("x", 1)
+    (rescue,) = path.parent.glob("run.rescued-*.sqlite")
+    with RunStore.create(tmp_path / "ref", {"population": 4}) as ref:
+        _fill(ref, "a")
+        with RunStore(rescue, create=False) as saved:
+            assert _view(saved) == _view(ref) and saved.config == {"population": 4}
+    store.close()
+    path.unlink()
+    with RunStore.create(path.parent, {}) as fresh:  # a store that is not replaced writes on
+        _fill(fresh, "c")
 
 
 def test_packed_columns_plain_stores_and_upgrade(tmp_path) -> None:

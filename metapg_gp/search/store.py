@@ -14,6 +14,12 @@ the wrong type surfaces as one :class:`StoreError` line naming the run directory
 is met, not only when the store is opened. A run directory that cannot be written is opened
 read-only for reports (``RunStore.open(..., readonly=True)``) and refused, with that reason,
 by commands that write.
+
+A writer refuses to go on when its database file was replaced or deleted under it (``git
+stash``, ``checkout`` or ``reset`` of a tracked store does that: git writes a new file, and
+SQLite would keep writing to the unlinked one that nobody else sees): before the first write
+after that, everything the writer can read is saved beside the file as
+``run.rescued-<time>.sqlite`` and the write fails with one :class:`StoreError` line saying so.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from metapg_gp.search.keys import graph_hash
 from metapg_gp.search.schema import FORMAT, PACKED, PLAIN_FORMAT, SCHEMA, TABLES, pack, unpack
 
 FILENAME = "run.sqlite"
+_WRITES = ("INSERT", "UPDATE", "DELETE", "BEGIN", "VACUUM")  # statements _q guards
 CHECKPOINTS = "checkpoints"  # training checkpoints beside the store (scratch, git-ignored)
 
 
@@ -109,6 +116,8 @@ class RunStore:
         self.path = str(path)
         self.readonly = readonly
         where = self.path
+        self._rescued: Path | None = None
+        self._file: tuple[int, int] | None = None  # the file written (set once it exists)
         try:
             self.db = connect(self.path, readonly=readonly)
         except sqlite3.Error as exc:
@@ -134,6 +143,8 @@ class RunStore:
             # Whether this store writes packed columns (metapg_gp.search.schema).
             self.packed = fmt == FORMAT
             self.db.create_function("metapg_repack", 1, self._repack, deterministic=True)
+            if not readonly and self.path != ":memory:":
+                self._file = _file_id(self.path)
         except StoreError:
             self.db.close()
             raise
@@ -152,8 +163,32 @@ class RunStore:
         """A packed column's value as this store writes it (SQL ``metapg_repack``)."""
         return pack(unpack(value), self.packed)
 
+    def _guard_file(self) -> None:
+        """Refuse to write when the database file is no longer the one this store opened
+        (replaced or deleted: see the module docstring); first save what this connection
+        reads (the old file with its write-ahead log) beside it."""
+        if _file_id(self.path) == self._file:
+            return
+        if self._rescued is None:
+            path = Path(self.path)
+            rescue = path.with_name(f"{path.stem}.rescued-{time.strftime('%Y%m%dT%H%M%S')}"
+                                    f"{path.suffix}")
+            target = sqlite3.connect(rescue)
+            try:
+                self.db.backup(target)
+            finally:
+                target.close()
+            self._rescued = rescue
+        raise StoreError(f"{self.path} was replaced or deleted while this run wrote it (git "
+                         "stash, checkout or reset of a tracked store?); nothing more is "
+                         f"written, and everything the run stored is in {self._rescued}: "
+                         f"move it to {self.path} and resume")
+
     def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
         """Run one statement; any database error becomes one :class:`StoreError` line."""
+        if (self._file is not None and not self.db.in_transaction
+                and sql.lstrip().upper().startswith(_WRITES)):
+            self._guard_file()
         try:
             return self.db.execute(sql, tuple(args))
         except sqlite3.OperationalError as exc:
@@ -428,6 +463,15 @@ class RunStore:
         if not all(isinstance(r, dict) for r in out):
             raise StoreError(f"{self.path}: malformed logbook row")
         return out
+
+
+def _file_id(path: str) -> tuple[int, int] | None:
+    """The file at ``path`` as (device, inode); None when there is none."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return st.st_dev, st.st_ino
 
 
 def _loads(text: Any, where: str) -> Any:
