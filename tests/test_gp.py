@@ -349,3 +349,20 @@ def test_settings_are_chosen_written_and_read_back(tmp_path: Path) -> None:
     assert run.exit_code == 0, run.output
     assert "tree: TreeSettings(population=30" in run.output
     assert f"(from {tmp_path / 'settings.json'})" in run.output
+
+
+def test_the_plot_of_a_partial_merge_leaves_missing_cells_out(tmp_path: Path) -> None:
+    """A running benchmark's cells folder lacks the cells not started yet; its report is
+    plotted with what exists (it raised KeyError)."""
+    from benchmarks.gp import report
+    from benchmarks.gp.methods import RunResult
+
+    def run(function: str, method: str, seed: int) -> RunResult:
+        return RunResult(function, method, seed, seed == 0, 10 if seed == 0 else None, 0.1,
+                         0.2, 100, 150, 1.0, 1.0, 5, "x", "success" if seed == 0 else "budget")
+
+    summaries = [report.summarize([run(f, m, s) for s in range(n)])
+                 for f, m, n in (("nguyen-1", "tree", 3), ("nguyen-1", "dag-cx", 3),
+                                 ("nguyen-2", "tree", 2))]  # nguyen-2 dag-cx not started
+    report.plot(summaries, tmp_path / "p.png")
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"

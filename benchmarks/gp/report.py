@@ -262,8 +262,9 @@ def plot(summaries: Sequence[Summary], path: Path) -> None:
     ax_rate, ax_err = fig.subplots(1, 2)
     width = 0.8 / len(methods)
     for k, method in enumerate(methods):
-        xs = [i + (k - (len(methods) - 1) / 2) * width for i in range(len(functions))]
-        cells = [cell[f, method] for f in functions]
+        at = [(i + (k - (len(methods) - 1) / 2) * width, cell[f, method])
+              for i, f in enumerate(functions) if (f, method) in cell]  # a partial merge
+        xs, cells = [x for x, _ in at], [c for _, c in at]              # may lack cells
         ax_rate.bar(xs, [c.successes / c.runs for c in cells], width,
                     label=LABELS.get(method, method))
         med = [max(c.median_best_rmse, RMSE_FLOOR) for c in cells]
@@ -273,7 +274,8 @@ def plot(summaries: Sequence[Summary], path: Path) -> None:
                         label=LABELS.get(method, method))
     for ax in (ax_rate, ax_err):
         ax.set_xticks(range(len(functions)), functions, rotation=45, ha="right")
-    ax_rate.set_title(f"success rate over {summaries[0].runs} runs (every point a hit)")
+    runs = sorted({s.runs for s in summaries})
+    ax_rate.set_title(f"success rate over {'/'.join(map(str, runs))} runs (every point a hit)")
     ax_rate.set_ylim(0, 1.05)
     ax_rate.legend(loc="upper right", fontsize=7)
     ax_err.set_title("best RMSE of each run: median and quartiles")
