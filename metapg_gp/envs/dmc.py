@@ -6,17 +6,15 @@ the domain's own ``Physics`` and task class. With the training value the edit re
 default numbers, so the env equals ``dm_control.suite.load(domain, task)``.
 
 dm_control is imported inside functions only, with ``MUJOCO_GL=disable`` during its first
-import unless the user set it (:func:`headless`; rendering is never used, and without it
-dm_control would load and initialize GLFW); importing this module does no work and changes no
-global state.
+import unless the user set it (:func:`metapg_gp.train.runtime.headless`; rendering is never
+used, and without it dm_control would load and initialize GLFW); importing this module does
+no work and changes no global state.
 """
 
 from __future__ import annotations
 
-import contextlib
 import importlib
-import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -24,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from metapg_gp.errors import ConfigError
+from metapg_gp.train.runtime import headless
 
 if TYPE_CHECKING:
     from dm_control.rl import control
@@ -34,23 +33,6 @@ CARTPOLE_TASKS = ("swingup", "balance")
 WALKER_TASKS = ("walk", "stand")
 WALKER_CONTROL_TIMESTEP = 0.025  # dm_control.suite.walker._CONTROL_TIMESTEP (40 Hz, 10 substeps)
 WALKER_MOVE_SPEED = {"walk": 1.0, "stand": 0.0}  # suite.walker._WALK_SPEED; stand = 0
-
-
-@contextlib.contextmanager
-def headless() -> Iterator[None]:
-    """``MUJOCO_GL=disable`` while dm_control is first imported (it picks its renderer then),
-    unless the user set it; the process environment is restored afterwards. Wrap anything
-    that may import dm_control first: building a domain here, and unpickling a training
-    checkpoint that holds one (:func:`metapg_gp.train.checkpoint.load`), which imports it by
-    name."""
-    if "MUJOCO_GL" in os.environ:
-        yield
-        return
-    os.environ["MUJOCO_GL"] = "disable"
-    try:
-        yield
-    finally:
-        os.environ.pop("MUJOCO_GL", None)
 
 
 def _suite_module(domain: str) -> Any:

@@ -28,8 +28,8 @@ from typing import Any
 import torch
 from gymnasium.utils import EzPickle
 
-from metapg_gp.envs.dmc import headless
 from metapg_gp.train.lockstep import LockstepTrainer
+from metapg_gp.train.runtime import headless
 
 FORMAT = "metapg-train-checkpoint/1"
 

@@ -21,6 +21,12 @@ Two process-level effects dominate an eager CPU training loop besides the matmul
   denormal range after ~800 updates; every kernel touching denormals runs many times slower.
   :func:`flush_denormal` sets flush-to-zero / denormals-are-zero for the calling thread
   (values below 1.2e-38 become 0).
+
+**Headless MuJoCo.** :func:`headless` sets ``MUJOCO_GL=disable`` (unless the user set it)
+while dm_control may be imported for the first time: it picks its renderer then, and without
+it loads and initializes GLFW. The env factory (:mod:`metapg_gp.envs.dmc`) and the training
+checkpoint's loader (:mod:`metapg_gp.train.checkpoint`, whose pickles import dm_control by
+name) both use it.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import functools
+import os
 from collections.abc import Iterator
 
 import torch
@@ -86,3 +93,20 @@ def tune_malloc() -> bool:
 def flush_denormal(on: bool = True) -> bool:
     """Flush denormals to zero in the calling thread (``torch.set_flush_denormal``)."""
     return bool(torch.set_flush_denormal(on))
+
+
+@contextlib.contextmanager
+def headless() -> Iterator[None]:
+    """``MUJOCO_GL=disable`` while dm_control is first imported (it picks its renderer then),
+    unless the user set it; the process environment is restored afterwards. Wrap anything
+    that may import dm_control first: building a domain (:mod:`metapg_gp.envs.dmc`) and
+    unpickling a training checkpoint that holds one (:func:`metapg_gp.train.checkpoint.load`),
+    which imports it by name."""
+    if "MUJOCO_GL" in os.environ:
+        yield
+        return
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        yield
+    finally:
+        os.environ.pop("MUJOCO_GL", None)
