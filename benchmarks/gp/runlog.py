@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from .methods import RunResult
-from .report import parse_run
+from .report import read_runs
 
 FIELDS = [f.name for f in dataclasses.fields(RunResult)]
 
@@ -59,13 +59,7 @@ class CellLog:
         """The runs written so far, by seed (a last row cut short by a kill is dropped)."""
         if not self.path.exists():
             return {}
-        text = self.path.read_text()
-        text = text[:text.rfind("\n") + 1]  # each row is written whole, ending in a newline
-        runs: dict[int, RunResult] = {}
-        for row in csv.DictReader(io.StringIO(text, newline="")):
-            run = parse_run(row)
-            runs[run.seed] = run
-        return runs
+        return {run.seed: run for run in read_runs([self.path])}
 
     def add(self, run: RunResult) -> None:
         """Append ``run`` as one write, on disk before the next run starts (a last row cut
