@@ -198,3 +198,28 @@ def test_exponential_trees_are_refused() -> None:
     g = LossGraph(nodes)
     with pytest.raises(GraphError, match="more than"):
         to_trees(g)
+
+
+def test_a_copy_with_same_as_reuses_the_checks_of_the_same_nodes_only() -> None:
+    g = pad(sac(), random.Random(0), 30)
+    g.errors()  # derive shapes and active sets on the original
+    copy = LossGraph(g.nodes, max_size=g.max_size, language=g.language, same_as=g)
+    assert copy == g and copy.active() is g.active() and copy.shapes is g.shapes
+    broken = list(g.nodes)
+    broken[-1] = Node(broken[-1].op, (len(broken) - 1,))  # an output pointing at an output
+    with pytest.raises(GraphError, match="must point at an earlier"):
+        LossGraph(broken, max_size=g.max_size, language=g.language, same_as=g)
+    with pytest.raises(GraphError, match="more than max_size"):  # another limit: checked
+        LossGraph(g.nodes, max_size=len(g) - 1, language=g.language, same_as=g)
+
+
+def test_a_pickled_graph_derives_again_what_it_cached() -> None:
+    import pickle
+
+    g = pad(sac(), random.Random(1), 30)
+    expected = (g.active(), g.errors(), dict(g.output_indices), g.shapes)
+    state = g.__getstate__()
+    assert not {"pset", "output_indices", "_active", "_shape_info"} & set(state)
+    back = pickle.loads(pickle.dumps(g))
+    assert (back.active(), back.errors(), dict(back.output_indices), back.shapes) == expected
+    assert back.pset is g.pset

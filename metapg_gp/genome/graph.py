@@ -11,10 +11,11 @@ This module holds the graph, its checks and its JSON form; random valid nodes an
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 from metapg_gp.errors import MetaPGError
@@ -26,6 +27,10 @@ FORMAT = "metapg-graph/1"
 DEFAULT_MAX_SIZE = 60
 MAX_GRAPH_SIZE = 1000  # far above the paper's 60/80; a bound on what a file may ask for
 _MAX_JSON_CHARS = 200 * MAX_GRAPH_SIZE
+
+
+_DERIVED = ("pset", "output_indices", "_active", "_shape_info")
+"""What a graph derives from its nodes and language, cached in its ``__dict__``."""
 
 
 def _is_int(x: Any) -> bool:
@@ -53,25 +58,40 @@ class LossGraph:
         max_size: Maximum number of nodes (inputs and outputs included).
         language: Name of the primitive set (see :mod:`metapg_gp.language.registry`).
         name: Optional human name (zoo entries carry one); not part of identity.
+        same_as: A graph already checked whose node tuple *is* ``nodes`` (the same object)
+            and whose size limit and language are these: its checks are not repeated and
+            what it derived (shapes, active sets) is shared. For copies of a graph as another
+            class (a DEAP individual); any other ``same_as`` is ignored and the graph checked.
 
     Raises:
         GraphError: when the layout, an op name, an argument index or a kind is wrong.
+
+    The graph keeps the primitive set it was checked against (looked up once, not per use),
+    and derives its shapes, output positions and active sets once: a graph is immutable.
     """
 
     def __init__(self, nodes: Iterable[Node], *, max_size: int = DEFAULT_MAX_SIZE,
-                 language: str = "actor_critic", name: str | None = None) -> None:
+                 language: str = "actor_critic", name: str | None = None,
+                 same_as: LossGraph | None = None) -> None:
         if not _is_int(max_size) or not 1 <= max_size <= MAX_GRAPH_SIZE:
             raise GraphError(f"max_size must be an integer in 1..{MAX_GRAPH_SIZE}, "
                              f"got {max_size!r}")
-        self.nodes: tuple[Node, ...] = tuple(nodes)
+        self.nodes: tuple[Node, ...] = tuple(nodes)  # a tuple is kept as the same object
         self.max_size = max_size
         self.language = language
         self.name = name
+        if (same_as is not None and same_as.nodes is self.nodes
+                and (same_as.max_size, same_as.language) == (max_size, language)):
+            for key in _DERIVED:
+                if key in same_as.__dict__:
+                    self.__dict__[key] = same_as.__dict__[key]
+            return
         self._validate()
 
     # ----------------------------------------------------------------- structure
-    @property
+    @cached_property
     def pset(self) -> TypedPrimitiveSet:
+        """The primitive set of :attr:`language` (the one the graph was checked against)."""
         return get_language(self.language)
 
     @property
@@ -83,11 +103,12 @@ class LossGraph:
         """Indices of operation nodes."""
         return range(self.n_inputs, len(self.nodes) - len(self.pset.outputs))
 
-    @property
-    def output_indices(self) -> dict[str, int]:
+    @cached_property
+    def output_indices(self) -> Mapping[str, int]:
+        """Position of each output node, by output name (read-only)."""
         n = len(self.nodes)
         names = self.pset.output_names
-        return {o: n - len(names) + k for k, o in enumerate(names)}
+        return MappingProxyType({o: n - len(names) + k for k, o in enumerate(names)})
 
     def kind(self, i: int) -> type:
         """Kind of the value node ``i`` produces (outputs produce a Tensor loss)."""
@@ -135,6 +156,12 @@ class LossGraph:
     # ----------------------------------------------------------------- activity and shapes
     def active(self, output: str | None = None) -> frozenset[int]:
         """Nodes reachable from one output (or from both); outputs themselves excluded."""
+        known = self.__dict__.setdefault("_active", {})
+        if output not in known:
+            known[output] = self._reach(output)
+        return known[output]
+
+    def _reach(self, output: str | None) -> frozenset[int]:
         outs = self.output_indices
         stack = [self.nodes[outs[o]].args[0] for o in ([output] if output else outs)]
         seen: set[int] = set()
@@ -190,7 +217,8 @@ class LossGraph:
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state.pop("_shape_info", None)
+        for key in _DERIVED:  # derived again on use; a primitive set need not pickle
+            state.pop(key, None)
         return state
 
     # ----------------------------------------------------------------- JSON

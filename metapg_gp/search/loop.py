@@ -47,14 +47,14 @@ Pool = Callable[[list[Ind], list[Ind]], list[Ind]]
 # ---------------------------------------------------------------------------- initial population
 def as_individual(individual: type, graph: LossGraph) -> Any:
     """``graph`` as a new instance of a DEAP individual class over :class:`LossGraph` (fresh,
-    invalid fitness; name kept).
+    invalid fitness; name kept; ``graph``'s checks and derived shapes are reused).
 
     Args:
         individual: From :func:`~metapg_gp.search.nsga.deap_classes`.
         graph: Any graph.
     """
     return individual(graph.nodes, max_size=graph.max_size, language=graph.language,
-                      name=graph.name)
+                      name=graph.name, same_as=graph)
 
 
 def warm_start_population(warm: LossGraph, n: int, rng: random.Random, individual: type,
