@@ -19,7 +19,7 @@ from metapg_gp.genome.mutation import (
     mutate_with_plan,
     sample_plan,
 )
-from metapg_gp.genome.sampling import pad, random_graph
+from metapg_gp.genome.sampling import pad, random_graph, random_node
 from metapg_gp.genome.trees import canonical, from_trees, to_trees
 from metapg_gp.language.kinds import DUMMY_SIZES, concrete
 from metapg_gp.language.nets import LossInputs, MLPNetworks
@@ -200,17 +200,69 @@ def test_exponential_trees_are_refused() -> None:
         to_trees(g)
 
 
-def test_a_copy_with_same_as_reuses_the_checks_of_the_same_nodes_only() -> None:
+def test_a_copy_of_the_same_node_tuple_shares_the_checks_of_its_base() -> None:
     g = pad(sac(), random.Random(0), 30)
     g.errors()  # derive shapes and active sets on the original
-    copy = LossGraph(g.nodes, max_size=g.max_size, language=g.language, same_as=g)
+    copy = LossGraph(g.nodes, max_size=g.max_size, language=g.language, base=g)
     assert copy == g and copy.active() is g.active() and copy.shapes is g.shapes
     broken = list(g.nodes)
     broken[-1] = Node(broken[-1].op, (len(broken) - 1,))  # an output pointing at an output
     with pytest.raises(GraphError, match="must point at an earlier"):
-        LossGraph(broken, max_size=g.max_size, language=g.language, same_as=g)
+        LossGraph(broken, max_size=g.max_size, language=g.language, base=g)
     with pytest.raises(GraphError, match="more than max_size"):  # another limit: checked
-        LossGraph(g.nodes, max_size=len(g) - 1, language=g.language, same_as=g)
+        LossGraph(g.nodes, max_size=len(g) - 1, language=g.language, base=g)
+
+
+def _edited(g: LossGraph, rng: random.Random) -> list[Node]:
+    """``g``'s nodes with one to three random edits, valid or not: an operation replaced by a
+    random node of its kind or of any kind (its arity and kind may change; shapes may no
+    longer fit), an argument re-pointed at an earlier node of any kind or anywhere (a later
+    node, an output, out of range), now and then an input or output renamed."""
+    nodes = list(g.nodes)
+    n_in, stop = g.n_inputs, g.op_indices.stop
+    for _ in range(rng.randint(1, 3)):
+        if rng.random() < 0.05:
+            i = rng.choice([*range(n_in), *range(stop, len(nodes))])
+            nodes[i] = Node(rng.choice(g.pset.input_names), nodes[i].args)
+            continue
+        i = rng.randrange(n_in, len(nodes))
+        node = nodes[i]
+        if i >= stop or rng.random() < 0.5:
+            args = list(node.args)
+            args[rng.randrange(len(args))] = (rng.randrange(i) if rng.random() < 0.8
+                                              else rng.randrange(-1, len(nodes) + 1))
+            nodes[i] = Node(node.op, tuple(args))
+        else:
+            kind = g.kind(i) if rng.random() < 0.5 else None
+            nodes[i] = random_node(g.nodes[:i], rng, language=g.language, out_kind=kind,
+                                   consistent=rng.random() < 0.5)
+    return nodes
+
+
+@PROPERTY
+@given(seed=SEEDS, size=st.integers(12, 40))
+def test_a_graph_made_from_a_base_is_checked_as_a_whole_graph_is(seed: int, size: int) -> None:
+    """Only the nodes that differ from the base are checked again and shapes are inferred
+    from the first of them on: the outcome (the error, or the shapes and consistency errors)
+    is the whole check's, for valid and invalid edits alike."""
+    rng = random.Random(seed)
+    g = random_graph(rng, size=size)
+    if rng.random() < 0.5:
+        g.errors()  # the base's shapes known: the child starts from their prefix
+    nodes = _edited(g, rng)
+    try:
+        whole = LossGraph(nodes, max_size=g.max_size, language=g.language)
+    except GraphError as exc:
+        with pytest.raises(GraphError) as caught:
+            g.replace(nodes)
+        assert str(caught.value) == str(exc)
+        return
+    child = g.replace(nodes)
+    assert child == whole
+    assert (child.shapes, child.errors(), child.active()) == \
+        (whole.shapes, whole.errors(), whole.active())
+    twin = LossGraph(child.nodes, max_size=g.max_size, language=g.language, base=child)
+    assert twin.shapes == whole.shapes  # a copy before its base derived shapes: its own
 
 
 def test_a_pickled_graph_derives_again_what_it_cached() -> None:

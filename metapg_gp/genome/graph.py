@@ -29,8 +29,11 @@ MAX_GRAPH_SIZE = 1000  # far above the paper's 60/80; a bound on what a file may
 _MAX_JSON_CHARS = 200 * MAX_GRAPH_SIZE
 
 
-_DERIVED = ("pset", "output_indices", "_active", "_shape_info")
-"""What a graph derives from its nodes and language, cached in its ``__dict__``."""
+_SHARED = ("pset", "output_indices", "_active", "_shape_info")
+"""What a graph derives from its nodes and language, cached in its ``__dict__``, shared by a
+copy of the same node tuple."""
+_DERIVED = (*_SHARED, "_shape_prefix")
+"""All that a graph derives (``_shape_prefix``: shapes known from a base, not yet extended)."""
 
 
 def _is_int(x: Any) -> bool:
@@ -58,10 +61,13 @@ class LossGraph:
         max_size: Maximum number of nodes (inputs and outputs included).
         language: Name of the primitive set (see :mod:`metapg_gp.language.registry`).
         name: Optional human name (zoo entries carry one); not part of identity.
-        same_as: A graph already checked whose node tuple *is* ``nodes`` (the same object)
-            and whose size limit and language are these: its checks are not repeated and
-            what it derived (shapes, active sets) is shared. For copies of a graph as another
-            class (a DEAP individual); any other ``same_as`` is ignored and the graph checked.
+        base: A graph already checked, of this size limit and language, that ``nodes``
+            were made from (a parent, or the graph copied as another class): when the node
+            tuple *is* ``base``'s (the same object), nothing is checked again and what it
+            derived (shapes, active sets) is shared; when it has as many nodes, only the
+            positions whose node differs are checked (all of them if one changes its kind)
+            and shapes are inferred again from the first of them. Any other ``base`` is
+            ignored and the graph checked whole. The result is the same either way.
 
     Raises:
         GraphError: when the layout, an op name, an argument index or a kind is wrong.
@@ -72,7 +78,7 @@ class LossGraph:
 
     def __init__(self, nodes: Iterable[Node], *, max_size: int = DEFAULT_MAX_SIZE,
                  language: str = "actor_critic", name: str | None = None,
-                 same_as: LossGraph | None = None) -> None:
+                 base: LossGraph | None = None) -> None:
         if not _is_int(max_size) or not 1 <= max_size <= MAX_GRAPH_SIZE:
             raise GraphError(f"max_size must be an integer in 1..{MAX_GRAPH_SIZE}, "
                              f"got {max_size!r}")
@@ -80,13 +86,43 @@ class LossGraph:
         self.max_size = max_size
         self.language = language
         self.name = name
-        if (same_as is not None and same_as.nodes is self.nodes
-                and (same_as.max_size, same_as.language) == (max_size, language)):
-            for key in _DERIVED:
-                if key in same_as.__dict__:
-                    self.__dict__[key] = same_as.__dict__[key]
+        if base is None or (base.max_size, base.language) != (max_size, language):
+            self._validate()
+        elif base.nodes is self.nodes:
+            for key in _SHARED:
+                if key in base.__dict__:
+                    self.__dict__[key] = base.__dict__[key]
+            if "_shape_prefix" in base.__dict__:  # extended in place: each graph its own
+                shapes, errors = base.__dict__["_shape_prefix"]
+                self.__dict__["_shape_prefix"] = (list(shapes), dict(errors))
+        else:
+            self._validate_from(base)
+
+    def _validate_from(self, base: LossGraph) -> None:
+        """:meth:`_validate`, knowing that ``base`` (this size limit and language) passed it.
+
+        A node's checks depend on its position, the graph's length, its own op and arguments
+        and its arguments' kinds; a kind is its node's op's. So with as many nodes, a node
+        equal to ``base``'s at its position passes again unless a node it points at changed
+        kind; the layout (inputs first, outputs last) is checked whole. Shapes of the nodes
+        before the first change are ``base``'s. The graph keeps ``base``'s primitive set.
+        """
+        self.__dict__["pset"] = pset = base.pset
+        old = base.nodes
+        if len(old) != len(self.nodes):
+            self._validate()
             return
-        self._validate()
+        changed = [i for i, (a, b) in enumerate(zip(self.nodes, old)) if a is not b and a != b]
+        if any(_kind_of(self.nodes[i].op, pset) is not _kind_of(old[i].op, pset)
+               for i in changed):
+            self._validate()
+            return
+        self._validate(changed)
+        if changed and "_shape_info" in base.__dict__:
+            shapes, errors = base._shape_info
+            first = changed[0]
+            self.__dict__["_shape_prefix"] = (list(shapes[:first]),
+                                              {j: e for j, e in errors.items() if j < first})
 
     # ----------------------------------------------------------------- structure
     @cached_property
@@ -118,7 +154,8 @@ class LossGraph:
         """Kinds node ``i`` expects for its arguments."""
         return arg_kinds_of(self.nodes[i].op, self.pset)
 
-    def _validate(self) -> None:
+    def _validate(self, where: Sequence[int] | None = None) -> None:
+        """Check the layout and the nodes at ``where`` (default: all)."""
         pset = self.pset
         inputs, outputs = pset.input_names, pset.output_names
         n = len(self.nodes)
@@ -133,7 +170,8 @@ class LossGraph:
         tail = tuple(nd.op for nd in self.nodes[n - len(outputs):])
         if tail != outputs:
             raise GraphError(f"graph must end with the outputs {list(outputs)}, got {list(tail)}")
-        for i, node in enumerate(self.nodes):
+        for i in range(n) if where is None else where:
+            node = self.nodes[i]
             if i < len(inputs):
                 if node.args:
                     raise GraphError(f"input node {i} ({node.op}) cannot have arguments")
@@ -145,7 +183,8 @@ class LossGraph:
                 raise GraphError(f"node {i} ({node.op}) takes {len(want)} arguments, "
                                  f"got {len(node.args)}")
             for a, k in zip(node.args, want):
-                if not (_is_int(a) and 0 <= a < i) or a >= n - len(outputs):
+                if (not ((type(a) is int or _is_int(a)) and 0 <= a < i)  # an int, fast
+                        or a >= n - len(outputs)):
                     raise GraphError(f"node {i} ({node.op}): argument {a} must point at an "
                                      f"earlier input or operation node")
                 got = _kind_of(self.nodes[a].op, pset)
@@ -174,7 +213,8 @@ class LossGraph:
 
     @cached_property
     def _shape_info(self) -> tuple[tuple[Shape | None, ...], dict[int, str]]:
-        shapes, errors = infer_shapes(self.nodes, self.pset)
+        shapes, errors = self.__dict__.pop("_shape_prefix", ([], {}))  # from a base
+        extend_shapes(self.nodes, self.pset, shapes, errors)
         return tuple(shapes), errors
 
     @property
@@ -198,8 +238,10 @@ class LossGraph:
 
     # ----------------------------------------------------------------- identity, copies
     def replace(self, nodes: Iterable[Node]) -> LossGraph:
-        """A graph of the same size limit and language with other nodes."""
-        return type(self)(nodes, max_size=self.max_size, language=self.language, name=None)
+        """A graph of the same size limit and language with other nodes (only the nodes
+        that differ from this graph's are checked again: see ``base``)."""
+        return type(self)(nodes, max_size=self.max_size, language=self.language, name=None,
+                          base=self)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, LossGraph) and (self.nodes, self.language) == \

@@ -54,7 +54,7 @@ def as_individual(individual: type, graph: LossGraph) -> Any:
         graph: Any graph.
     """
     return individual(graph.nodes, max_size=graph.max_size, language=graph.language,
-                      name=graph.name, same_as=graph)
+                      name=graph.name, base=graph)
 
 
 def warm_start_population(warm: LossGraph, n: int, rng: random.Random, individual: type,
