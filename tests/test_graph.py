@@ -13,7 +13,14 @@ from hypothesis import strategies as st
 
 from metapg_gp.genome.compile import compile_graph
 from metapg_gp.genome.fingerprint import fingerprint
-from metapg_gp.genome.graph import GraphError, LossGraph, Node
+from metapg_gp.genome.graph import (
+    GraphError,
+    LossGraph,
+    Node,
+    arg_kinds_of,
+    infer_shapes,
+    update_shapes,
+)
 from metapg_gp.genome.mutation import (
     mutate,
     mutate_with_plan,
@@ -275,3 +282,30 @@ def test_a_pickled_graph_derives_again_what_it_cached() -> None:
     back = pickle.loads(pickle.dumps(g))
     assert (back.active(), back.errors(), dict(back.output_indices), back.shapes) == expected
     assert back.pset is g.pset
+
+
+@PROPERTY
+@given(seed=SEEDS, size=st.integers(12, 40))
+def test_shapes_updated_after_a_node_changes_are_those_inferred_anew(seed: int,
+                                                                     size: int) -> None:
+    """``update_shapes`` (active mutation's bookkeeping) gives what ``infer_shapes`` gives
+    from scratch, over a run of random node and edge replacements, consistent or not."""
+    rng = random.Random(seed)
+    g = random_graph(rng, size=size, consistent=rng.random() < 0.5)
+    nodes = list(g.nodes)
+    upto = rng.randint(g.n_inputs, len(nodes))
+    shapes, errors = infer_shapes(nodes[:upto], g.pset)
+    for _ in range(5):
+        i = rng.randrange(g.n_inputs, g.op_indices.stop)
+        if rng.random() < 0.5:
+            nodes[i] = random_node(nodes[:i], rng, language=g.language, out_kind=g.kind(i),
+                                   consistent=rng.random() < 0.5)
+        elif nodes[i].args:
+            k = rng.randrange(len(nodes[i].args))
+            kind = arg_kinds_of(nodes[i].op, g.pset)[k]
+            args = list(nodes[i].args)
+            args[k] = rng.choice([j for j in range(i) if g.kind(j) is kind])
+            nodes[i] = Node(nodes[i].op, tuple(args))
+        if i < len(shapes):
+            update_shapes(nodes, g.pset, shapes, errors, i)
+        assert (shapes, errors) == infer_shapes(nodes[:upto], g.pset)

@@ -226,6 +226,11 @@ class LossGraph:
         """Whether node ``i`` is shape-consistent."""
         return i not in self._shape_info[1]
 
+    @property
+    def shape_errors(self) -> Mapping[int, str]:
+        """Why each shape-inconsistent node is (active or not), by position (read-only)."""
+        return MappingProxyType(self._shape_info[1])
+
     def errors(self) -> list[str]:
         """Consistency errors among active nodes and outputs (empty when consistent)."""
         errs = self._shape_info[1]
@@ -384,21 +389,50 @@ def extend_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[S
     gives for ``nodes[:len(shapes)]`` (a node's shape depends only on earlier nodes); the
     nodes up to ``stop`` (default: all) are appended to them in place."""
     for i in range(len(shapes), len(nodes) if stop is None else stop):
-        node = nodes[i]
-        if node.op in pset.inputs:
-            shapes.append(pset.inputs[node.op].shape)
+        shape, error = _node_shape(nodes[i], pset, shapes, errors)
+        shapes.append(shape)
+        if error is not None:
+            errors[i] = error
+
+
+def update_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[Shape | None],
+                  errors: dict[int, str], changed: int) -> None:
+    """Bring ``shapes`` and ``errors`` of ``nodes[:len(shapes)]`` up to date in place after
+    node ``changed`` was replaced: what :func:`infer_shapes` gives for that prefix.
+
+    The node is inferred again, then each later node pointing at a node whose shape or
+    consistency changed (a node's shape and consistency depend only on its op and on its
+    arguments' shapes and consistency); the pass ends where nothing more can change.
+    """
+    dirty: set[int] = set()
+    for j in range(changed, len(shapes)):
+        if j != changed and not any(a in dirty for a in nodes[j].args):
             continue
-        bad = [a for a in node.args if a in errors] if errors else None
-        if bad:
-            errors[i] = f"depends on inconsistent node {bad[0]}"
-            shapes.append(None)
-            continue
-        if node.op in pset.outputs:
-            shapes.append(shapes[node.args[0]])
-            continue
-        try:
-            shapes.append(pset.ops[node.op].shape(*(shapes[a] for a in node.args)))
-        except ShapeError as exc:
-            errors[i] = (f"{node.op}({', '.join(format_shape(shapes[a]) for a in node.args)})"
-                         f": {exc}")
-            shapes.append(None)
+        was = (shapes[j], j in errors)
+        errors.pop(j, None)
+        shape, error = _node_shape(nodes[j], pset, shapes, errors)
+        shapes[j] = shape
+        if error is not None:
+            errors[j] = error
+        if (shape, error is not None) != was:
+            dirty.add(j)
+        elif not dirty:
+            return  # the changed node infers as before: no later node can differ
+
+
+def _node_shape(node: Node, pset: TypedPrimitiveSet, shapes: Sequence[Shape | None],
+                errors: Mapping[int, str]) -> tuple[Shape | None, str | None]:
+    """Shape of ``node`` given its arguments' shapes and errors, and why it is inconsistent
+    (None when it is not)."""
+    if node.op in pset.inputs:
+        return pset.inputs[node.op].shape, None
+    bad = [a for a in node.args if a in errors] if errors else None
+    if bad:
+        return None, f"depends on inconsistent node {bad[0]}"
+    if node.op in pset.outputs:
+        return shapes[node.args[0]], None
+    try:
+        return pset.ops[node.op].shape(*(shapes[a] for a in node.args)), None
+    except ShapeError as exc:
+        return None, (f"{node.op}({', '.join(format_shape(shapes[a]) for a in node.args)})"
+                      f": {exc}")

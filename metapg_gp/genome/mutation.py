@@ -28,7 +28,12 @@ import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from metapg_gp.genome.graph import LossGraph, Node, arg_kinds_of, extend_shapes
+from metapg_gp.genome.graph import (
+    LossGraph,
+    Node,
+    arg_kinds_of,
+    update_shapes,
+)
 from metapg_gp.genome.sampling import PrefixInfo, draw_node, random_node
 from metapg_gp.language.kinds import Shape
 
@@ -139,8 +144,10 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
     #   active nodes: the draw is consistent exactly when the parent is. It is kept when the
     #   parent is consistent and retried when not, as step by step.
     # The draws are the same calls on the same node lists: node kinds never change (node
-    # mutation keeps them), and shapes come from extend_shapes, kept up to date from the
-    # first changed node on, as LossGraph's shape_ok and random_node's prefix compute them.
+    # mutation keeps them), shapes start as the parent's and are kept up to date by
+    # update_shapes when a node changes, as LossGraph's shape_ok and random_node's prefix
+    # compute them, and the edge step's slots are listed again only after a node step
+    # (arities change only there).
     before = active_part(graph)
     active = graph.active()
     consistent = graph.is_consistent
@@ -150,23 +157,19 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
     stop = graph.op_indices.stop
     where = range(graph.n_inputs, len(graph))
     nodes = list(graph.nodes)
-    shapes: list[Shape | None] = []  # of nodes[:len(shapes)]
-    errors: dict[int, str] = {}      # the inconsistent nodes among them
+    shapes: list[Shape | None] = list(graph.shapes)  # of the current mutant's nodes
+    errors = dict(graph.shape_errors)  # its inconsistent nodes
     changed = False
+    slots: list[tuple[int, int]] | None = None  # the edge mutation's (node, argument) choices
 
-    def known(upto: int) -> None:
-        """Shapes and errors of ``nodes[:upto]`` (at least) in ``shapes`` and ``errors``."""
-        if len(shapes) < upto:
-            extend_shapes(nodes, pset, shapes, errors, upto)
-
-    def accept(new: list[Node], i: int) -> None:
-        """Make ``new`` (``nodes`` changed at ``i``) the current mutant."""
-        nonlocal nodes, changed
+    def accept(new: list[Node], i: int, node_step: bool) -> None:
+        """Make ``new`` (``nodes`` changed at ``i`` by a node or an edge step) the current
+        mutant."""
+        nonlocal nodes, changed, slots
         nodes, changed = new, True
-        if len(shapes) > i:
-            del shapes[i:]
-            for j in [j for j in errors if j >= i]:
-                del errors[j]
+        update_shapes(nodes, pset, shapes, errors, i)
+        if node_step:
+            slots = None  # the node's arity may differ
 
     for _ in range(max_steps if max_steps is not None else 4 * len(graph)):
         node_step = rng.random() < NODE_MUTATION_PROB
@@ -176,20 +179,19 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
                     i, new = len(nodes), list(nodes)  # no operation: the draw is the graph
                 else:
                     i = rng.sample(op_list, 1)[0]
-                    known(i)
                     info = PrefixInfo.known(kinds[:i], shapes[:i],
                                              [j not in errors for j in range(i)])
                     new = list(nodes)
                     new[i] = draw_node(info, pset, rng, out_kind=kinds[i])
             else:  # _edge_mutation
-                slots = [(i, k) for i in where for k in range(len(nodes[i].args))]
+                if slots is None:
+                    slots = [(i, k) for i in where for k in range(len(nodes[i].args))]
                 if not slots:
                     continue
                 i, k = rng.choice(slots)
                 node = nodes[i]
                 kind = arg_kinds_of(node.op, pset)[k]
                 last = min(i, stop)
-                known(last)
                 pool = [j for j in range(last) if kinds[j] is kind and j != node.args[k]
                         and j not in errors]
                 if not pool:
@@ -200,14 +202,14 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
                 new[i] = Node(node.op, tuple(args))
             if i < stop and i not in active:
                 if consistent:
-                    accept(new, i)
+                    accept(new, i, node_step)
                     break
                 continue
             child = graph.replace(new)
             if child.is_consistent:
                 if active_part(child) != before:
                     return child
-                accept(new, i)
+                accept(new, i, node_step)
                 break
     return graph.replace(nodes) if changed else graph
 

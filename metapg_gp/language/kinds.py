@@ -51,7 +51,10 @@ def broadcast(*shapes: Shape) -> Shape:
         ShapeError: when two dims on one axis differ and neither is ``"1"``.
     """
     first = shapes[0]
-    if all(s == first for s in shapes[1:]):  # the common case in a graph: nothing to check
+    for s in shapes:
+        if s != first:
+            break
+    else:  # the common case in a graph: equal shapes, nothing to check
         return first
     out: list[str] = []
     for axis in range(2):
