@@ -377,3 +377,38 @@ def test_entropy_and_grad_norm_logs_equal_across_engines() -> None:
         assert m.diagnostics["updates"] == [1, 2, 3]
         for key in ("entropy", "actor_grad_norm"):
             assert ours[key][i] == pytest.approx(m.diagnostics[key], rel=1e-4, abs=1e-5), key
+
+
+def test_transfer_lines_compare_each_line_with_acme_sac_of_the_same_choice(
+        tmp_path: Path) -> None:
+    """No warm-start SAC row in a transfer table: HPT Perf lines pair with ACME SAC's HPT
+    Perf line, HPT Gen with HPT Gen, and the verdict is on the paper's side of ACME SAC."""
+    import dataclasses
+
+    from metapg_gp.reports import transfer as tr
+
+    planned = [dataclasses.replace(p, missing=None) for p in tr.plan("pendulum", tmp_path)
+               if p.candidate.loss in ("walker_perf", "sb3-sac")]
+    assert [p.row.key for p in planned] == ["walker_perf hpt-perf", "walker_perf hpt-gen",
+                                            "sb3-sac hpt-perf", "sb3-sac hpt-gen"]
+    acme_gen = [0.50, 0.55, 0.60]
+    per_seed = {"walker_perf hpt-perf": ([x + d for x, d in zip(SAC_PERF, (0.04, 0.06, 0.08))],
+                                         SAC_GEN),
+                "walker_perf hpt-gen": (SAC_PERF, [x - d for x, d in
+                                                   zip(acme_gen, (0.03, 0.04, 0.05))]),
+                "sb3-sac hpt-perf": (SAC_PERF, SAC_GEN), "sb3-sac hpt-gen": (SAC_PERF, acme_gen)}
+    table = [rp.score_cell(p.row, _record("pendulum", *per_seed[p.row.key]), p.paper, 1.0)
+             for p in planned]
+    lines = {ln["row"]: ln for ln in tr.transfer_lines(planned, table)}
+    perf, gen = lines["walker_perf hpt-perf"], lines["walker_perf hpt-gen"]
+    assert "Δf_perf vs SAC (paired)" not in perf
+    assert perf["Δf_perf vs ACME SAC (paired)"] == "+0.060 [+0.010, +0.110]"
+    # the paper: Walker Perf. below ACME SAC under HPT Perf (0.860 vs 0.865); ours above
+    assert perf["paper's direction"].startswith("below ACME SAC on f_perf_adj (0.860 vs 0.865)")
+    assert perf["verdict"] == "reversed"
+    # HPT Gen pairs with ACME SAC's HPT Gen line (f_gen 0.50-0.60), not its HPT Perf line
+    assert gen["Δf_gen vs ACME SAC (paired)"] == "-0.040 [-0.065, -0.015]"
+    assert gen["paper's direction"].startswith("below ACME SAC on f_gen_adj (0.375 vs 0.391)")
+    assert gen["verdict"] == "holds"
+    acme = lines["sb3-sac hpt-perf"]
+    assert acme["Δf_perf vs ACME SAC (paired)"] == "—" and acme["verdict"] == ""

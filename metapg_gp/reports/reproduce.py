@@ -142,11 +142,12 @@ def instability(cell: Cell, reference: Cell | None) -> dict[str, float]:
     return out
 
 
-def direction(cell: Cell, reference: Cell | None) -> tuple[str, str]:
+def direction(cell: Cell, reference: Cell | None, name: str = "SAC") -> tuple[str, str]:
     """The paper's direction for the row and our verdict on it, or ``("", "")``.
 
-    The paper's direction: is the row above or below warm-start SAC on the score it was
-    selected for (``f_perf_adj``, ``f_gen_adj``) in the paper's table. The verdict reads only
+    The paper's direction: is the row above or below the reference (warm-start SAC, called
+    ``name`` in the text) on the score it was selected for (``f_perf_adj``, ``f_gen_adj``)
+    in the paper's table. The verdict reads only
     the seed-paired interval of the matching per-seed score (``f_perf``, ``f_gen``; the
     adjusted score has no per-seed value), turned so that positive is the paper's side:
     *holds* (it excludes 0 on the paper's side), *reversed* (on the other), else
@@ -159,7 +160,7 @@ def direction(cell: Cell, reference: Cell | None) -> tuple[str, str]:
     if mine is None or theirs is None:
         return "", ""
     paper_up = mine > theirs
-    claim = (f"{'above' if paper_up else 'below'} SAC on {m} ({mine:.3f} vs {theirs:.3f}); "
+    claim = (f"{'above' if paper_up else 'below'} {name} on {m} ({mine:.3f} vs {theirs:.3f}); "
              f"tested on paired Δ{m.removesuffix('_adj')}")
     comp = compare(cell, reference).get(m.removesuffix("_adj"))
     if comp is None:

@@ -30,7 +30,16 @@ from typing import Any
 
 from metapg_gp.errors import ConfigError
 from metapg_gp.reports.paper import Reported, ReportedTransfer, reported_transfer
-from metapg_gp.reports.reproduce import Cell, score_cell, table_notes, table_rows
+from metapg_gp.reports.reproduce import (
+    SCORES,
+    Cell,
+    compare,
+    direction,
+    score_cell,
+    table_notes,
+    table_rows,
+)
+from metapg_gp.scoring import stats
 from metapg_gp.scoring.records import EvalResult, Status
 from metapg_gp.search.cache import Outcome
 from metapg_gp.search.cells import Reproduction, Row
@@ -145,10 +154,11 @@ def plan(env: str, root: str | Path = DEFAULT_ROOT) -> list[Planned]:
         except ConfigError as exc:
             configs, note, missing = {}, "", str(exc)
         algorithm = BASELINE if c.loss == BASELINE else "graph"
-        for key, label, _, _ in CHOICES:
+        for key, label, maximized, _ in CHOICES:
             row = Row(f"{c.loss} {key}", f"{c.label} ({label})",
                       "sac" if algorithm == BASELINE else c.loss, algorithm=algorithm,
-                      hyperparams=tuple(sorted(configs.get(key, {}).items())), note=note)
+                      hyperparams=tuple(sorted(configs.get(key, {}).items())),
+                      selected_for=maximized, note=note)
             out.append(Planned(c, key, row, _paper(env, c, key, label), where, missing))
     return out
 
@@ -186,19 +196,48 @@ def transfer_cells(planned: Sequence[Planned], outcomes: Sequence[Outcome],
 
 def transfer_lines(planned: Sequence[Planned], table: Sequence[Cell]) -> list[dict[str, str]]:
     """The table lines (the format of ``metapg reproduce scores``), "not tuned yet" in the
-    status of lines without a tuning."""
+    status of lines without a tuning.
+
+    The table has no warm-start SAC row: each line is compared, seed by seed, with the ACME
+    SAC line (SB3 SAC) of the same tuning choice, HPT Perf with HPT Perf and HPT Gen with HPT
+    Gen, the comparison the paper's transfer tables make (App. E.4). The verdict reads the
+    paired interval of the score the choice maximizes (``f_perf`` for HPT Perf), on the
+    paper's side of ACME SAC in its table.
+    """
     lines = table_rows(table)
-    for p, line in zip(planned, lines, strict=True):
+    acme = {p.choice: c for p, c in zip(planned, table, strict=True)
+            if p.candidate.loss == BASELINE and p.missing is None}
+    for p, cell, line in zip(planned, table, lines, strict=True):
         if p.missing is not None:
             line["status"] = p.missing
+        for m in SCORES:  # warm-start SAC's columns: no such row here
+            del line[f"Δ{m} vs SAC (paired)"], line[f"P({m} > SAC)"]
+        del line["paper's direction"], line["verdict"]
+        ref = acme.get(p.choice)
+        comp = compare(cell, ref)
+        for m in SCORES:
+            line[f"Δ{m} vs ACME SAC (paired)"] = (
+                stats.format_interval(comp[m].diff, signed=True) if m in comp else "—")
+            line[f"P({m} > ACME SAC)"] = (f"{comp[m].p_improvement:.3f}" if m in comp
+                                          else "—")
+        line["paper's direction"], line["verdict"] = (
+            direction(cell, ref, "ACME SAC") if cell is not ref else ("", ""))
     return lines
 
 
 def transfer_notes(env: str, planned: Sequence[Planned], repro: Reproduction) -> list[str]:
     """What the table shows, the tunings it used and the paper's own-env row."""
     notes = [*table_notes(repro.seeds, repro.kappa)[:1],
-             f"budget {repro.budget}, protocol {repro.protocol}; no warm-start SAC row, so no "
-             "paired comparisons or verdicts",
+             f"budget {repro.budget}, protocol {repro.protocol}",
+             "paired: each line against the ACME SAC line of the same tuning choice (HPT "
+             "Perf against HPT Perf), trained on the same seeds (env seeds and "
+             "network-initialization streams); Δ vs ACME SAC is the mean of the per-seed "
+             "differences [95 % t-interval]; P(> ACME SAC): rliable's probability of "
+             "improvement; there is no warm-start SAC row, so no instability ratios",
+             "verdict: the paper's direction is the line's side of ACME SAC in its table on "
+             "the score the choice maximizes (f_perf_adj for HPT Perf, f_gen_adj for HPT Gen); "
+             "holds when the paired interval of that score (f_perf, f_gen) excludes 0 on that "
+             "side, reversed on the other, else unresolved at n = N",
              f"paper: tab:benchmark_{env} (App. E.4), f_perf_adj and f_gen_adj under the "
              "configuration tuned for performance (HPT Perf) and for generalizability "
              "(HPT Gen); it reports no raw scores or instabilities for transfer",
