@@ -179,7 +179,7 @@ def test_config_round_trip_and_checks() -> None:
     assert EvolutionConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
     with pytest.raises(ValueError, match="disjoint"):
         config(train_seeds=(0, 1), validation_seeds=(1, 2))
-    with pytest.raises(ValueError, match="generations or max_evaluations"):
+    with pytest.raises(ValueError, match="generations, max_evaluations or max_cpu_hours"):
         config(generations=None)
     sets = EvolutionConfig.seed_sets(3)
     assert sets["validation_seeds"] == (1000, 1001, 1002) and sets["test_seeds"][0] == 2000
@@ -480,6 +480,38 @@ def test_one_table_picks_the_loop_of_a_stored_run(tmp_path) -> None:
 def test_evaluation_budget_stops_the_run() -> None:
     res = Evolution(config(generations=None, max_evaluations=6)).run()
     assert res.evaluations >= 6 and sum(r["evals"] for r in res.logbook[:-1]) < 6
+
+
+def hundred_cpu_s_evaluate(graph, env, seeds, budget="quick", **kw):
+    """The surrogate, each training reported as 100 CPU-seconds (a CPU budget to test)."""
+    rec = surrogate(graph, env, seeds, budget, **kw)
+    rec.extra["cpu_s"] = 100.0
+    return rec
+
+
+@pytest.mark.parametrize("schedule", ["generational", "async"])
+def test_cpu_budget_stops_the_run_and_counts_across_a_resume(tmp_path, schedule: str) -> None:
+    """``max_cpu_hours`` stops the run once its trainings reach it (the generational schedule
+    ends its generation first; the asynchronous one starts nothing more), counted over the
+    whole run: a resume with a larger budget goes on from the stored logbook's sum."""
+    cfg = config(population=4, generations=None, max_cpu_hours=0.5, schedule=schedule,
+                 evaluator="test_evolve:hundred_cpu_s_evaluate")  # 1,800 CPU-s: 18 trainings
+    with RunStore.create(tmp_path / "r", cfg.to_dict()) as store:
+        first = loop_class(cfg)(cfg, store=store)
+        rows = [r["cpu_s"] for r in first.run().logbook]
+        # the step that crossed the budget: the last generation, or the last offspring
+        last = rows[-1] if schedule == "generational" else 100.0
+        assert 1800 <= first.cpu_spent < 1800 + last
+        if schedule == "generational":
+            assert first.cpu_spent == sum(rows)
+        assert EvolutionConfig.from_dict(store.config).max_cpu_hours == 0.5
+        again = resume_run(store, max_cpu_hours=1.0)
+        assert again.cpu_s == pytest.approx(sum(r["cpu_s"] for r in store.logbook()))
+        more = [r["cpu_s"] for r in again.run().logbook]
+        last = more[-1] if schedule == "generational" else 100.0
+        assert 3600 <= again.cpu_spent < 3600 + last and len(more) > len(rows)
+    with pytest.raises(ValueError, match="max_cpu_hours must be a positive number"):
+        config(max_cpu_hours=0.0)
 
 
 def test_export_run_rewrites_outputs(run_dir) -> None:

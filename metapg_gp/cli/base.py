@@ -9,6 +9,7 @@ import the library inside their bodies, so ``metapg --help`` starts fast.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import wraps
 from typing import Any, TypeVar
@@ -63,4 +64,11 @@ def at_least(value: int | None, minimum: int, option: str) -> int | None:
     """``value`` if it is None or ``>= minimum``; else a one-line :class:`UserError`."""
     if value is not None and value < minimum:
         raise fail(f"{option} must be at least {minimum}, got {value}")
+    return value
+
+
+def positive(value: float | None, option: str) -> float | None:
+    """``value`` if it is None or a finite number above 0; else a one-line :class:`UserError`."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise fail(f"{option} must be a positive number, got {value}")
     return value

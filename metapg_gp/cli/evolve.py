@@ -15,6 +15,7 @@ from metapg_gp.cli.base import (
     WORKERS_HELP,
     at_least,
     fail,
+    positive,
     user_errors,
 )
 
@@ -92,6 +93,9 @@ def evolve_cmd(
     generations: int = typer.Option(None, "--generations", help="Override the preset."),
     population: int = typer.Option(None, "--population", help="Override the preset."),
     max_evaluations: int = typer.Option(None, "--max-evaluations", help="Evaluation budget."),
+    max_cpu_hours: float = typer.Option(None, "--max-cpu-hours",
+                                        help="CPU budget: stop after the generation in which "
+                                             "the trainings reach this many CPU-hours."),
     seeds: int = typer.Option(None, "--seeds", help="Seeds per phase (train/valid/test)."),
     cache_from: list[str] = typer.Option(  # noqa: B008
         None, "--cache-from", help="Reuse evaluations of another run directory."),
@@ -111,6 +115,7 @@ def evolve_cmd(
     at_least(population, 1, "--population")
     at_least(generations, 0, "--generations")
     at_least(max_evaluations, 1, "--max-evaluations")
+    positive(max_cpu_hours, "--max-cpu-hours")
     at_least(threads, 1, "--threads")
     at_least(remutate, 0, "--remutate")
     at_least(tournament, 1, "--tournament")
@@ -124,7 +129,8 @@ def evolve_cmd(
         "crossover": crossover,
         "hurdle_env": hurdle_env,
         "generations": generations, "population": population,
-        "max_evaluations": max_evaluations, "evaluator": evaluator,
+        "max_evaluations": max_evaluations, "max_cpu_hours": max_cpu_hours,
+        "evaluator": evaluator,
         "cache_from": tuple(cache_from) if cache_from else None})
     be = make_backend(backend, workers=workers, address=address)
     name = config.preset or "custom"
@@ -143,6 +149,9 @@ def resume_cmd(
     address: str = typer.Option(None, "--address", help=ADDRESS_HELP),
     generations: int = typer.Option(None, "--generations", help="New total of generations."),
     max_evaluations: int = typer.Option(None, "--max-evaluations", help="New evaluation budget."),
+    max_cpu_hours: float = typer.Option(None, "--max-cpu-hours",
+                                        help="New CPU budget of the whole run, in CPU-hours of "
+                                             "training (resumes included)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar and no summary."),
 ) -> None:
     """Continue a run after its last finished generation (finished evaluations are reused)."""
@@ -156,8 +165,10 @@ def resume_cmd(
     at_least(workers, 1, "--workers")
     at_least(generations, 0, "--generations")
     at_least(max_evaluations, 1, "--max-evaluations")
+    positive(max_cpu_hours, "--max-cpu-hours")
     changes = {k: v for k, v in (("generations", generations),
-                                 ("max_evaluations", max_evaluations)) if v is not None}
+                                 ("max_evaluations", max_evaluations),
+                                 ("max_cpu_hours", max_cpu_hours)) if v is not None}
     be = make_backend(backend, workers=workers, address=address)
     store = RunStore.open(run_dir)
     with store, be:

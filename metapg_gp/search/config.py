@@ -35,6 +35,9 @@ class EvolutionConfig:
         population: Population size (paper: 1000; Brax: 100).
         generations: Generations after generation 0; None: until ``max_evaluations``.
         max_evaluations: Stop after a generation once this many trainings ran.
+        max_cpu_hours: Stop after a generation once the run's trainings have spent this many
+            CPU-hours (the logbook's ``cpu_s`` summed over the run, resumes included): a
+            budget in the unit long runs are planned in. None: no such limit.
         train_seeds: S_train (paper: 10 seeds).
         validation_seeds: S_valid, disjoint from S_train (Sec. 4, meta-validation).
         test_seeds: S_test, disjoint from both (Sec. 4, meta-testing).
@@ -76,6 +79,7 @@ class EvolutionConfig:
     population: int = 8
     generations: int | None = 3
     max_evaluations: int | None = None
+    max_cpu_hours: float | None = None
     train_seeds: tuple[int, ...] = (0, 1)
     validation_seeds: tuple[int, ...] = (1000, 1001)
     test_seeds: tuple[int, ...] = (2000, 2001)
@@ -108,12 +112,16 @@ class EvolutionConfig:
 
         if self.population < 1:
             raise bad(f"population must be at least 1, got {self.population}")
-        if self.generations is None and self.max_evaluations is None:
-            raise bad("give generations or max_evaluations (or both)")
+        if self.generations is None and self.max_evaluations is None \
+                and self.max_cpu_hours is None:
+            raise bad("give generations, max_evaluations or max_cpu_hours (or several)")
         if self.generations is not None and self.generations < 0:
             raise bad(f"generations must be >= 0, got {self.generations}")
         if self.max_evaluations is not None and self.max_evaluations < 1:
             raise bad(f"max_evaluations must be at least 1, got {self.max_evaluations}")
+        if self.max_cpu_hours is not None and not (math.isfinite(self.max_cpu_hours)
+                                                   and self.max_cpu_hours > 0):
+            raise bad(f"max_cpu_hours must be a positive number, got {self.max_cpu_hours}")
         if not self.objectives:
             raise bad("objectives must be non-empty (score name, weight) pairs")
         for name, w in self.objectives:
@@ -295,6 +303,10 @@ def _coerce(name: str, value: Any, where: str) -> Any:
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise bad("a number")
         return float(value)
+    if name == "max_cpu_hours":
+        if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool)):
+            raise bad("a number or absent")
+        return None if value is None else float(value)
     if name == "hurdle":
         if not isinstance(value, bool):
             raise bad("true or false")

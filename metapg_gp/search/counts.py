@@ -88,10 +88,19 @@ def count_of(row: dict[str, Any], name: str) -> int:
     Raises:
         StoreError: when it is not a number.
     """
+    return int(amount_of(row, name))
+
+
+def amount_of(row: dict[str, Any], name: str) -> float:
+    """A number of a stored logbook row, such as its ``cpu_s`` (0 when absent).
+
+    Raises:
+        StoreError: when it is not a number.
+    """
     v = row.get(name, 0)
     if not isinstance(v, (int, float)) or isinstance(v, bool):
         raise StoreError(f"malformed logbook row: {name!r} is {v!r}")
-    return int(v)
+    return float(v)
 
 
-__all__ = ["LOG_COUNTS", "RUNG_COUNTS", "Counts", "count_of"]
+__all__ = ["LOG_COUNTS", "RUNG_COUNTS", "Counts", "amount_of", "count_of"]

@@ -27,7 +27,7 @@ from metapg_gp.search.backends import Backend, SerialBackend
 from metapg_gp.search.busy import utilization
 from metapg_gp.search.cache import CachedEvaluation, Outcome
 from metapg_gp.search.config import EvolutionConfig
-from metapg_gp.search.counts import LOG_COUNTS, Counts, count_of
+from metapg_gp.search.counts import LOG_COUNTS, Counts, amount_of, count_of
 from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.ladder import promotion_order
 from metapg_gp.search.loop import (
@@ -153,6 +153,7 @@ class Evolution:
         self.front = tools.ParetoFront(similar=lambda a, b: a.key == b.key)
         self.callbacks: list[Callback] = [StoreCheckpoint(), *callbacks]
         self.evaluations = 0
+        self.cpu_s = 0.0  # CPU-seconds of the run's trainings (the logbook's, summed)
         self.reference: EvalResult | None = None
         self._counts = Counts()
         self._clock = time.monotonic()
@@ -224,7 +225,18 @@ class Evolution:
     def done(self) -> bool:
         c = self.config
         return (self._stop or (c.generations is not None and self.generation >= c.generations)
-                or (c.max_evaluations is not None and self.evaluations >= c.max_evaluations))
+                or (c.max_evaluations is not None and self.evaluations >= c.max_evaluations)
+                or self._over_cpu())
+
+    @property
+    def cpu_spent(self) -> float:
+        """CPU-seconds of the run's trainings so far, the generation in progress included."""
+        return self.cpu_s + self._counts.cpu_s
+
+    def _over_cpu(self) -> bool:
+        """Whether the trainings have spent ``max_cpu_hours``."""
+        limit = self.config.max_cpu_hours
+        return limit is not None and self.cpu_spent >= limit * 3600.0
 
     def request_stop(self) -> None:
         """Stop after the current generation (callbacks: a wall-time budget, a signal)."""
@@ -303,6 +315,7 @@ class Evolution:
     def _end_generation(self) -> None:
         c, self._counts = self._counts, Counts()
         self.evaluations += c.evals
+        self.cpu_s += c.cpu_s
         now = time.monotonic()
         wall, self._clock = now - self._clock, now
         row_start, self._row_start = self._row_start, time.time()
@@ -362,6 +375,7 @@ class Evolution:
         for row in self.store.logbook():
             self.logbook.record(**row)
         self.evaluations = sum(count_of(row, "evals") for row in self.store.logbook())
+        self.cpu_s = sum(amount_of(row, "cpu_s") for row in self.store.logbook())
         self._restored(g)
 
     def _restored(self, g: int) -> None:

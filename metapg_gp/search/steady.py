@@ -81,7 +81,8 @@ class AsyncEvolution(Evolution):
         c = self.config
         return (self._stop or (c.generations is not None and self.filling > c.generations)
                 or (c.max_evaluations is not None and self.evaluations + self._counts.evals
-                    >= c.max_evaluations))
+                    >= c.max_evaluations)
+                or self._over_cpu())
 
     def _initialize(self) -> None:
         """The padded warm-start population, evaluated and ranked (the first generation's
