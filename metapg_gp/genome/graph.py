@@ -396,15 +396,19 @@ def extend_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[S
 
 
 def update_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[Shape | None],
-                  errors: dict[int, str], changed: int) -> None:
+                  errors: dict[int, str], changed: int) -> bool:
     """Bring ``shapes`` and ``errors`` of ``nodes[:len(shapes)]`` up to date in place after
     node ``changed`` was replaced: what :func:`infer_shapes` gives for that prefix.
 
     The node is inferred again, then each later node pointing at a node whose shape or
     consistency changed (a node's shape and consistency depend only on its op and on its
     arguments' shapes and consistency); the pass ends where nothing more can change.
+
+    Returns:
+        Whether a node's consistency changed (the keys of ``errors``).
     """
     dirty: set[int] = set()
+    flipped = False
     for j in range(changed, len(shapes)):
         if j != changed and not any(a in dirty for a in nodes[j].args):
             continue
@@ -414,10 +418,13 @@ def update_shapes(nodes: Sequence[Node], pset: TypedPrimitiveSet, shapes: list[S
         shapes[j] = shape
         if error is not None:
             errors[j] = error
+        if (error is not None) != was[1]:
+            flipped = True
         if (shape, error is not None) != was:
             dirty.add(j)
         elif not dirty:
-            return  # the changed node infers as before: no later node can differ
+            break  # the changed node infers as before: no later node can differ
+    return flipped
 
 
 def _node_shape(node: Node, pset: TypedPrimitiveSet, shapes: Sequence[Shape | None],

@@ -25,6 +25,7 @@ offspring differs from its parent in its expression's structure (as in Goldman &
 from __future__ import annotations
 
 import random
+from bisect import bisect_left
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -34,7 +35,7 @@ from metapg_gp.genome.graph import (
     arg_kinds_of,
     update_shapes,
 )
-from metapg_gp.genome.sampling import PrefixInfo, draw_node, random_node
+from metapg_gp.genome.sampling import PrefixInfo, consistent_pools, draw_node, random_node
 from metapg_gp.language.kinds import Shape
 
 NODE_MUTATION_PROB = 0.5
@@ -159,15 +160,17 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
     nodes = list(graph.nodes)
     shapes: list[Shape | None] = list(graph.shapes)  # of the current mutant's nodes
     errors = dict(graph.shape_errors)  # its inconsistent nodes
+    pools = consistent_pools(kinds, errors)  # its consistent nodes of each kind, ascending
     changed = False
     slots: list[tuple[int, int]] | None = None  # the edge mutation's (node, argument) choices
 
     def accept(new: list[Node], i: int, node_step: bool) -> None:
         """Make ``new`` (``nodes`` changed at ``i`` by a node or an edge step) the current
         mutant."""
-        nonlocal nodes, changed, slots
+        nonlocal nodes, changed, slots, pools
         nodes, changed = new, True
-        update_shapes(nodes, pset, shapes, errors, i)
+        if update_shapes(nodes, pset, shapes, errors, i):
+            pools = consistent_pools(kinds, errors)
         if node_step:
             slots = None  # the node's arity may differ
 
@@ -179,8 +182,7 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
                     i, new = len(nodes), list(nodes)  # no operation: the draw is the graph
                 else:
                     i = rng.sample(op_list, 1)[0]
-                    info = PrefixInfo.known(kinds[:i], shapes[:i],
-                                             [j not in errors for j in range(i)])
+                    info = PrefixInfo.known(kinds, shapes, pools, i)
                     new = list(nodes)
                     new[i] = draw_node(info, pset, rng, out_kind=kinds[i])
             else:  # _edge_mutation
@@ -192,8 +194,8 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
                 node = nodes[i]
                 kind = arg_kinds_of(node.op, pset)[k]
                 last = min(i, stop)
-                pool = [j for j in range(last) if kinds[j] is kind and j != node.args[k]
-                        and j not in errors]
+                of_kind = pools.get(kind, [])
+                pool = [j for j in of_kind[:bisect_left(of_kind, last)] if j != node.args[k]]
                 if not pool:
                     continue
                 args = list(node.args)

@@ -8,7 +8,8 @@ Every draw takes an explicit :class:`random.Random`, so the same seed gives the 
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from bisect import bisect_left
+from collections.abc import Container, Sequence
 
 from metapg_gp.genome.graph import DEFAULT_MAX_SIZE, GraphError, LossGraph, Node, infer_shapes
 from metapg_gp.language.kinds import Shape, ShapeError, Tensor
@@ -81,28 +82,49 @@ def _fallback_node(ops: Sequence[OpSpec], info: PrefixInfo, rng: random.Random) 
 class PrefixInfo:
     """Kinds and shapes of a node prefix, for drawing type- and shape-valid arguments."""
 
-    kinds: list[type]
+    kinds: Sequence[type]
     shapes: Sequence[Shape | None]
-    ok: list[bool]
+    size: int
+    _pools: dict[type, list[int]]
 
     def __init__(self, nodes: Sequence[Node], pset: TypedPrimitiveSet) -> None:
-        self.kinds = [pset.inputs[n.op].kind if n.op in pset.inputs else pset.ops[n.op].out_kind
-                      for n in nodes]
-        self.shapes, errors = infer_shapes(nodes, pset)
-        self.ok = [i not in errors for i in range(len(nodes))]
+        kinds = [pset.inputs[n.op].kind if n.op in pset.inputs else pset.ops[n.op].out_kind
+                 for n in nodes]
+        shapes, errors = infer_shapes(nodes, pset)
+        self._set(kinds, shapes, consistent_pools(kinds, errors), len(nodes))
 
     @classmethod
-    def known(cls, kinds: list[type], shapes: Sequence[Shape | None],
-              ok: list[bool]) -> PrefixInfo:
-        """The info of a prefix whose kinds, shapes and consistency are already known (as
-        ``__init__`` would compute them)."""
+    def known(cls, kinds: Sequence[type], shapes: Sequence[Shape | None],
+              pools: dict[type, list[int]], size: int) -> PrefixInfo:
+        """The info of the first ``size`` nodes of a graph whose kinds and shapes are known
+        (of those nodes at least) with ``pools``, its shape-consistent nodes of each kind in
+        ascending order (:func:`consistent_pools`; later nodes may be in them): what
+        ``__init__`` gives for ``nodes[:size]``, without a pass over the prefix."""
         info = cls.__new__(cls)
-        info.kinds, info.shapes, info.ok = kinds, shapes, ok
+        info._set(kinds, shapes, pools, size)
         return info
 
+    def _set(self, kinds: Sequence[type], shapes: Sequence[Shape | None],
+             pools: dict[type, list[int]], size: int) -> None:
+        self.kinds, self.shapes, self._pools, self.size = kinds, shapes, pools, size
+
     def by_kind(self, kind: type, consistent: bool) -> list[int]:
-        """Indices of the nodes of ``kind`` (only shape-consistent ones with ``consistent``)."""
-        return [i for i, k in enumerate(self.kinds) if k is kind and (self.ok[i] or not consistent)]
+        """Indices of the nodes of ``kind``, ascending (only shape-consistent ones with
+        ``consistent``)."""
+        if consistent:
+            pool = self._pools.get(kind, [])
+            return pool[:bisect_left(pool, self.size)]
+        return [i for i in range(self.size) if self.kinds[i] is kind]
+
+
+def consistent_pools(kinds: Sequence[type], inconsistent: Container[int]
+                     ) -> dict[type, list[int]]:
+    """The positions of each kind that are not ``inconsistent``, ascending."""
+    pools: dict[type, list[int]] = {}
+    for i, k in enumerate(kinds):
+        if i not in inconsistent:
+            pools.setdefault(k, []).append(i)
+    return pools
 
 
 def random_graph(rng: random.Random, *, size: int = DEFAULT_MAX_SIZE,
