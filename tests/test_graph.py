@@ -269,7 +269,7 @@ def test_a_graph_made_from_a_base_is_checked_as_a_whole_graph_is(seed: int, size
     assert (child.shapes, child.errors(), child.active()) == \
         (whole.shapes, whole.errors(), whole.active())
     twin = LossGraph(child.nodes, max_size=g.max_size, language=g.language, base=child)
-    assert twin.shapes == whole.shapes  # a copy before its base derived shapes: its own
+    assert twin.shapes == whole.shapes  # a copy before its base derived its shapes
 
 
 def test_a_pickled_graph_derives_again_what_it_cached() -> None:

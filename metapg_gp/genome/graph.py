@@ -89,12 +89,10 @@ class LossGraph:
         if base is None or (base.max_size, base.language) != (max_size, language):
             self._validate()
         elif base.nodes is self.nodes:
+            base._shape_info  # noqa: B018 - derived once (from a prefix base may hold), shared
             for key in _SHARED:
                 if key in base.__dict__:
                     self.__dict__[key] = base.__dict__[key]
-            if "_shape_prefix" in base.__dict__:  # extended in place: each graph its own
-                shapes, errors = base.__dict__["_shape_prefix"]
-                self.__dict__["_shape_prefix"] = (list(shapes), dict(errors))
         else:
             self._validate_from(base)
 

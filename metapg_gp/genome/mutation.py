@@ -25,7 +25,6 @@ offspring differs from its parent in its expression's structure (as in Goldman &
 from __future__ import annotations
 
 import random
-from bisect import bisect_left
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -35,7 +34,13 @@ from metapg_gp.genome.graph import (
     arg_kinds_of,
     update_shapes,
 )
-from metapg_gp.genome.sampling import PrefixInfo, consistent_pools, draw_node, random_node
+from metapg_gp.genome.sampling import (
+    PrefixInfo,
+    consistent_below,
+    consistent_pools,
+    draw_node,
+    random_node,
+)
 from metapg_gp.language.kinds import Shape
 
 NODE_MUTATION_PROB = 0.5
@@ -194,8 +199,7 @@ def active_mutation(graph: LossGraph, rng: random.Random, *, max_steps: int | No
                 node = nodes[i]
                 kind = arg_kinds_of(node.op, pset)[k]
                 last = min(i, stop)
-                of_kind = pools.get(kind, [])
-                pool = [j for j in of_kind[:bisect_left(of_kind, last)] if j != node.args[k]]
+                pool = [j for j in consistent_below(pools, kind, last) if j != node.args[k]]
                 if not pool:
                     continue
                 args = list(node.args)

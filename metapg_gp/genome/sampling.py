@@ -112,8 +112,7 @@ class PrefixInfo:
         """Indices of the nodes of ``kind``, ascending (only shape-consistent ones with
         ``consistent``)."""
         if consistent:
-            pool = self._pools.get(kind, [])
-            return pool[:bisect_left(pool, self.size)]
+            return consistent_below(self._pools, kind, self.size)
         return [i for i in range(self.size) if self.kinds[i] is kind]
 
 
@@ -125,6 +124,12 @@ def consistent_pools(kinds: Sequence[type], inconsistent: Container[int]
         if i not in inconsistent:
             pools.setdefault(k, []).append(i)
     return pools
+
+
+def consistent_below(pools: dict[type, list[int]], kind: type, size: int) -> list[int]:
+    """The positions of ``kind`` in ``pools`` (:func:`consistent_pools`) before ``size``."""
+    pool = pools.get(kind, [])
+    return pool[:bisect_left(pool, size)]
 
 
 def random_graph(rng: random.Random, *, size: int = DEFAULT_MAX_SIZE,
