@@ -1,5 +1,6 @@
 """The discovery run's promotions: the population's distinct losses (fingerprints) per
-checkpoint, the hurdle's scores (rung 0), each candidate that reached
+checkpoint, the front's hypervolume at each doubling of CPU-hours (the logbook's), the
+hurdle's scores (rung 0), each candidate that reached
 rung 2, its S_train score on rung 1 (3 seeds) beside its rung-2 score (10 seeds, the same
 budget), its seed-paired difference from warm-start SAC on rung 2 (per-seed f_perf and f_gen,
 the same 10 seeds; t-interval and verdict of ``metapg_gp.scoring.stats``), and its formula's
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import sys
+from typing import Any
 
 from metapg_gp.formulas import diff, format_diff
 from metapg_gp.genome.fingerprint import fingerprint, gradients
@@ -58,6 +60,8 @@ def main(run_dir: str) -> None:
         last = store.last_generation()
         kinds = [{key_fingerprint(m.key) for m in store.members(g, "population")}
                  for g in range(0 if last is None else last + 1)]
+        book = store.logbook()
+    print(doubling_line(book))
     warm = fingerprint(sac()).digest
     only_sac = sum(k == {warm} for k in kinds)
     print(f"population: distinct fingerprints per checkpoint {[len(k) for k in kinds]}; "
@@ -97,6 +101,24 @@ def main(run_dir: str) -> None:
             graph = LossGraph.from_json(graphs[fp])
             print(f"\n{fp[:10]} against SAC:\n" + format_diff(diff(graph)))
     validation_lines(run_dir)
+
+
+def doubling_line(book: list[dict[str, Any]]) -> str:
+    """The front's hypervolume at the last checkpoint within 1/2, 1, 2, 4, 8... CPU-hours."""
+    spent, points = 0.0, []
+    for row in book:
+        spent += float(row["cpu_s"])
+        points.append((spent / 3600.0, float(row["hypervolume"])))
+    if not points:
+        return "hypervolume: no checkpoint yet"
+    marks, hours = [], 0.5
+    while hours < points[-1][0]:
+        within = [hv for h, hv in points if h <= hours]
+        if within:
+            marks.append(f"{hours:g} h {within[-1]:.4f}")
+        hours *= 2
+    marks.append(f"end ({points[-1][0]:.2f} h) {points[-1][1]:.4f}")
+    return "front hypervolume by CPU-hours of training: " + ", ".join(marks) + "\n"
 
 
 POOR = 0.8  # a poorly trained seed: SAC's f_perf is 0.91-0.93 on a good one
