@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import random
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -79,23 +80,30 @@ the zoo later is not one of them, so the committed store answers the command).""
 
 
 def losses(args: Args) -> list[tuple[str, Any]]:
-    """The :data:`PROXY_LOSSES` and ``args.mutants`` distinct valid mutants of the padded warm
-    start."""
+    """The :data:`PROXY_LOSSES` and ``args.mutants`` mutants (:func:`candidates`)."""
+    return candidates(PROXY_LOSSES, args.mutants, args.seed)
+
+
+def candidates(names: Sequence[str], mutants: int, seed: int) -> list[tuple[str, Any]]:
+    """The zoo losses ``names`` and ``mutants`` distinct valid mutants of the padded warm
+    start (``mutant00``, ...; neutral mutants and repeats skipped), drawn from ``seed``."""
     from metapg_gp.genome.fingerprint import fingerprint
     from metapg_gp.genome.mutation import mutate
     from metapg_gp.genome.sampling import pad
     from metapg_gp.zoo import ZOO, sac
 
-    out = [(name, ZOO[name]()) for name in PROXY_LOSSES]
+    out = [(name, ZOO[name]()) for name in names]
     seen = {fingerprint(g).digest for _, g in out}
-    rng = random.Random(args.seed)
+    rng = random.Random(seed)
     warm = sac()
-    while sum(n.startswith("mutant") for n, _ in out) < args.mutants:
+    made = 0
+    while made < mutants:
         child = mutate(pad(warm, rng), rng)
         fp = fingerprint(child)
         if fp.valid and fp.digest not in seen:
             seen.add(fp.digest)
-            out.append((f"mutant{sum(n.startswith('mutant') for n, _ in out):02d}", child))
+            out.append((f"mutant{made:02d}", child))
+            made += 1
     return out
 
 

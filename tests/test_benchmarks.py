@@ -7,7 +7,7 @@ import json
 import re
 
 import pytest
-from cli_helpers import finished, nothing_redone
+from cli_helpers import SURROGATE, finished, nothing_redone, read_store
 from typer.testing import CliRunner
 
 from metapg_gp.cli import app
@@ -128,6 +128,68 @@ def test_proxy_agreement_tells_separation_from_order() -> None:
     assert a["retest_rho_learned"] == pytest.approx(1.0)
     lo, hi = a["rho_interval"]
     assert -1.0 <= lo <= hi <= 1.0
+
+
+def test_bench_fidelity_runs_its_stages_in_order_and_resumes(tmp_path) -> None:
+    from benchmarks.bench_fidelity import FIDELITY_LOSSES
+
+    base = ["bench", "fidelity", "--mutants", "3", "--non-learners", "1", "--resamples", "50",
+            "--run-dir", str(tmp_path / "run"), *SURROGATE]
+    db = tmp_path / "run" / "run.sqlite"
+    out = runner.invoke(app, [*base, "--stage", "zoo-reference"])
+    assert out.exit_code == 0, out.output
+    budgets = [b for (b,) in read_store(db, "SELECT budget FROM evaluations")]
+    assert budgets == ["paper"] * len(FIDELITY_LOSSES)  # only the zoo's reference cells
+    assert "pending" in out.output
+    out = runner.invoke(app, [*base, "--stage", "reference"])
+    assert out.exit_code == 2 and "run --stage rungs first" in out.output
+    out = runner.invoke(app, [*base, "--out", str(tmp_path)])
+    assert out.exit_code == 0, out.output
+    assert "pending" not in out.output
+    assert re.search(r"^medium\s+11\s+\d+\s+\S+\s+\d+\s+(\d\.\d\d|n/a)", out.output, re.M)
+    res = json.loads((tmp_path / "fidelity.json").read_text())
+    assert [r["budget"] for r in res["rungs"]] == ["medium", "walker-small-60",
+                                                   "walker-paper-50"]
+    assert set(FIDELITY_LOSSES) <= set(res["chosen"])
+    before = finished(db)
+    again = runner.invoke(app, [*base, "--stage", "table"])
+    assert again.exit_code == 0, again.output
+    nothing_redone(before, finished(db))
+
+
+def test_fidelity_reference_set_and_separation() -> None:
+    from benchmarks.bench_fidelity import Args, Study, summarize
+    from metapg_gp.scoring.records import EvalResult, Status
+
+    def rec(perf: float, seeds: tuple[float, float] = (0.0, 0.0)) -> EvalResult:
+        return EvalResult(fingerprint=None, status=Status.OK,
+                          scores={"f_perf_adj": perf, "f_gen_adj": perf},
+                          per_seed={"f_perf": list(seeds), "f_gen": list(seeds)},
+                          extra={"cpu_s": 10.0})
+
+    args = Args(mutants=4, rungs=("medium",), non_learners=2)
+    study = Study(args)
+    names = [n for n, _ in study.graphs]
+    rung = {(n, "medium"): rec(0.0) for n in names}
+    rung[("mutant02", "medium")] = rec(0.5)  # the one mutant that learns at the rung
+    rung[("mutant01", "medium")] = rec(0.05)  # the likeliest false negative
+    assert study.reference_set({k: v for k, v in rung.items() if k[0] != "mutant03"}) is None
+    chosen = study.reference_set(rung)
+    # the zoo (8 of which count as non-learners here) and the learner; no further mutant
+    assert chosen is not None and "mutant02" in chosen and "mutant01" not in chosen
+    study.args = args = Args(mutants=4, rungs=("medium",), non_learners=10)
+    chosen = study.reference_set(rung)
+    assert chosen is not None and {"mutant01", "mutant00"} <= set(chosen)
+    assert "mutant03" not in chosen  # 8 zoo + the 2 likeliest: mutant01, then mutant00
+    ref = {(n, "paper"): rec(0.8 if n in ("mutant02", "walker_perf") else 0.0) for n in names}
+    res = summarize(args, names, rung, ref, chosen)
+    r = res["rungs"][0]
+    # walker_perf learns at the reference but scores 0 at the rung: one false negative; it
+    # ties with nine non-learners and loses to mutant01 (0.05), so the AUC of the two
+    # positives is (10 + 4.5) / 20
+    assert (r["positives"], r["negatives"], r["false_negatives"]) == (2, 10, 1)
+    assert r["auc"] == pytest.approx(0.725)
+    assert r["cheaper"] == pytest.approx(1.0)
 
 
 def test_bench_spread_prints_every_context_and_the_ranges(tmp_path, monkeypatch) -> None:

@@ -31,3 +31,14 @@ def test_budget_values_are_checked() -> None:
         Budget(name="b", eval_episodes=0)
     with pytest.raises(ConfigError, match="training episodes"):
         Budget(name="b", train_episodes={"pendulum": 0})
+
+
+def test_an_env_specific_budget_refuses_other_envs() -> None:
+    from metapg_gp.scoring.budgets import get_budget
+
+    plan = get_budget("walker-small-60")
+    walker = plan.spec("walker")
+    assert plan.episodes(walker) == 60 and plan.hp(walker).hidden == (64, 64)
+    assert get_budget("walker-paper-50").hp(walker).hidden == (256, 256)
+    with pytest.raises(ConfigError, match="'walker-small-60' is made for walker, not 'pendulum'"):
+        plan.spec("pendulum")

@@ -24,6 +24,8 @@ BENCHMARKS: tuple[tuple[str, str, str], ...] = (
      "One paper-budget Pendulum evaluation, lockstep vs SB3 (args go to the script)."),
     ("proxy", "bench_proxy",
      "Spearman correlation of quick- and paper-budget scores (args go to the script)."),
+    ("fidelity", "bench_fidelity",
+     "Which cheap rung stands in for an env's paper budget (args go to the script)."),
     ("search", "bench_search",
      "Generational vs async NSGA-II, and NSGA-II vs random search and regularized "
      "evolution (args go to the script)."),

@@ -106,6 +106,8 @@ class Budget:
             none (:meth:`spec`); missing envs use the env's paper protocol. ``quick`` keeps
             Pendulum-v1's 200-step episodes, ten times cheaper than the paper protocol's
             2,000 (``metapg bench proxy`` measures how well it ranks losses).
+        envs: The envs this budget is made for (:meth:`spec` refuses others); empty: any.
+        description: One line for users (``metapg presets``).
     """
 
     name: str
@@ -117,6 +119,8 @@ class Budget:
     env_eval_episodes: dict[str, int] = field(default_factory=dict)
     grid_stride: dict[str, int] = field(default_factory=dict)
     protocols: dict[str, str] = field(default_factory=dict)
+    envs: tuple[str, ...] = ()
+    description: str = ""
 
     def __post_init__(self) -> None:
         if self.eval_episodes < 1 or any(v < 1 for v in self.env_eval_episodes.values()):
@@ -140,8 +144,12 @@ class Budget:
         is the env's paper protocol), else this budget's default for ``env``, else the paper's.
 
         Raises:
-            ConfigError: unknown env, task or protocol (one line).
+            ConfigError: unknown env, task or protocol, or an env the budget is not made
+                for (one line).
         """
+        if self.envs and env not in self.envs:
+            raise ConfigError(f"budget {self.name!r} is made for {', '.join(self.envs)}, "
+                              f"not {env!r}")
         return get_env(env, task=task, protocol=protocol or self.protocols.get(env))
 
     def episodes(self, spec: EnvSpec) -> int:
@@ -227,6 +235,16 @@ BUDGETS: Registry[Budget] = Registry("budget", {
                      protocols={"pendulum": "train200-eval200"},
                      hurdle=Hurdle(train_episodes=40, eval_episodes=3, threshold=0.5,
                                    hyperparams=_QUICK_HP)),
+    # The cheap Walker rungs that the Walker fidelity study measures beside `medium` (quick
+    # networks, 30 episodes): quick networks trained twice as long, and the paper's own
+    # networks and hyperparameters (learning from 10,000 samples) trained 50 of its 225
+    # episodes, the length of the Walker diagnosis (docs/results/walker-diagnosis).
+    "walker-small-60": Budget(name="walker-small-60", train_episodes={"walker": 60},
+                              eval_episodes=10, hyperparams=_QUICK_HP, envs=("walker",),
+                              description="Walker: quick networks (64x64), 60 episodes"),
+    "walker-paper-50": Budget(name="walker-paper-50", train_episodes={"walker": 50},
+                              eval_episodes=10, envs=("walker",),
+                              description="Walker: the paper's networks, 50 of 225 episodes"),
 })
 
 
