@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from benchmarks.bench_proxy import _bootstrap_rho, _interval, _mean_pair_rho, candidates
+from benchmarks.bench_proxy import bootstrap_rho, candidates, mean_pair_rho, percentile_interval
 from benchmarks.settings import command, parse_settings
 
 Stage = Literal["all", "zoo-reference", "rungs", "reference", "table"]
@@ -231,7 +231,7 @@ def summarize(args: Args, names: Sequence[str], rung_cells: dict[tuple[str, str]
     good = [r for r in with_ref if r[ref_b]["f_perf_adj"] >= args.learned]
     ref_cpu = [r[ref_b]["cpu_s"] for r in with_ref]
     per_seed = [r[ref_b]["per_seed"]["f_perf"] for r in good if r[ref_b]["per_seed"]["f_perf"]]
-    retest = _mean_pair_rho(per_seed)
+    retest = mean_pair_rho(per_seed)
     k = min((len(s) for s in per_seed), default=0)
     reliability = (k * retest / (1 + (k - 1) * retest)
                    if retest is not None and retest > 0 and k else None)
@@ -245,7 +245,7 @@ def summarize(args: Args, names: Sequence[str], rung_cells: dict[tuple[str, str]
         q = np.array([r[b]["f_perf_adj"] for r in inner], dtype=float)
         p = np.array([r[ref_b]["f_perf_adj"] for r in inner], dtype=float)
         rho = float(spearmanr(q, p).statistic) if len(inner) >= 4 else None
-        boot = _bootstrap_rho(q, p, rng, args.resamples) if rho is not None else []
+        boot = bootstrap_rho(q, p, rng, args.resamples) if rho is not None else []
         cpu = [r[b]["cpu_s"] for r in done]
         mean_cpu = sum(cpu) / len(cpu) if cpu else None
         rungs.append({
@@ -255,7 +255,8 @@ def summarize(args: Args, names: Sequence[str], rung_cells: dict[tuple[str, str]
             "learn_here": sum(r[b]["f_perf_adj"] >= args.rung_learned for r in done),
             "auc": _auc(pos, neg), "positives": len(pos), "negatives": len(neg),
             "false_negatives": sum(x < args.rung_learned for x in pos),
-            "rho_learned": rho, "rho_learned_interval": _interval(boot) if boot else None})
+            "rho_learned": rho,
+            "rho_learned_interval": percentile_interval(boot) if boot else None})
     return {"rows": rows, "rungs": rungs, "seeds": list(range(args.seeds)),
             "reference": {"budget": ref_b, "cells": len(with_ref), "learned": len(good),
                           "cpu_s_per_candidate": (sum(ref_cpu) / len(ref_cpu)

@@ -171,7 +171,7 @@ def spearman(table: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _mean_pair_rho(rows: list[list[float]]) -> float | None:
+def mean_pair_rho(rows: list[list[float]]) -> float | None:
     """Mean Spearman rho between the columns (seeds) of ``rows`` (losses x seeds), taken
     pair by pair; None with fewer than 3 rows or 2 columns."""
     from itertools import combinations
@@ -187,7 +187,7 @@ def _mean_pair_rho(rows: list[list[float]]) -> float | None:
     return sum(rhos) / len(rhos) if rhos else None
 
 
-def _bootstrap_rho(q: Any, p: Any, rng: Any, resamples: int) -> list[float]:
+def bootstrap_rho(q: Any, p: Any, rng: Any, resamples: int) -> list[float]:
     """Spearman's rho of ``resamples`` bootstrap resamples of the pairs (undefined ones,
     from a resample of ties, dropped)."""
     from scipy.stats import spearmanr
@@ -197,7 +197,7 @@ def _bootstrap_rho(q: Any, p: Any, rng: Any, resamples: int) -> list[float]:
     return [float(b) for b in boot if b == b]
 
 
-def _interval(boot: list[float]) -> list[float] | None:
+def percentile_interval(boot: list[float]) -> list[float] | None:
     """The 95 % percentile interval of ``boot`` (None when empty)."""
     import numpy as np
 
@@ -219,22 +219,22 @@ def agreement(table: list[dict[str, Any]], *, learned: float = 0.5, resamples: i
     for m, per_seed in (("f_perf_adj", "f_perf"), ("f_gen_adj", "f_gen")):
         q = np.array([r[f"quick_{m}"] for r in table], dtype=float)
         p = np.array([r[f"paper_{m}"] for r in table], dtype=float)
-        boot = _bootstrap_rho(q, p, rng, resamples)
+        boot = bootstrap_rho(q, p, rng, resamples)
         pos, neg = q[good], q[~good]
         auc = (float(((pos[:, None] > neg[None, :]) + 0.5 * (pos[:, None] == neg[None, :]))
                      .mean()) if len(pos) and len(neg) else None)
         inside = (float(spearmanr(q[good], p[good]).statistic) if good.sum() >= 4 else None)
-        inside_boot = _bootstrap_rho(q[good], p[good], rng, resamples) if inside is not None \
+        inside_boot = bootstrap_rho(q[good], p[good], rng, resamples) if inside is not None \
             else []
         rows = [r["paper_per_seed"][per_seed] for r, g in zip(table, good)
                 if g and r["paper_per_seed"].get(per_seed)]
-        retest = _mean_pair_rho(rows)
+        retest = mean_pair_rho(rows)
         k = min((len(r) for r in rows), default=0)  # the seeds the retest rho pairs
         reliability = (k * retest / (1 + (k - 1) * retest)
                        if retest is not None and retest > 0 and k else None)
-        out[m] = {"rho_interval": _interval(boot),
+        out[m] = {"rho_interval": percentile_interval(boot),
                   "learned": int(good.sum()), "auc": auc, "rho_learned": inside,
-                  "rho_learned_interval": _interval(inside_boot),
+                  "rho_learned_interval": percentile_interval(inside_boot),
                   "retest_rho_learned": retest, "reliability_learned": reliability}
     return out
 

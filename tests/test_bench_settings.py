@@ -8,6 +8,7 @@ import dataclasses
 import importlib
 import subprocess
 import sys
+import typing
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -26,8 +27,10 @@ def _module(name: str) -> ModuleType:
     return importlib.import_module(f"benchmarks.{name}")
 
 
-def _other(value: Any, field: dataclasses.Field[Any]) -> Any:
-    """A value of the field's type other than ``value``."""
+def _other(value: Any, field: dataclasses.Field[Any], hint: Any = None) -> Any:
+    """A value of the field's type (``hint``, resolved) other than ``value``."""
+    if typing.get_origin(hint) is typing.Literal:
+        return next(c for c in typing.get_args(hint) if c != value)
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
@@ -62,7 +65,8 @@ def test_flags_parse_back_to_the_same_settings(script: str) -> None:
     cls = _module(script).Args
     default = cls()
     assert parse_settings(cls, flags(default), None) == default
-    changed = cls(**{f.name: _other(getattr(default, f.name), f)
+    hints = typing.get_type_hints(cls)
+    changed = cls(**{f.name: _other(getattr(default, f.name), f, hints[f.name])
                      for f in dataclasses.fields(cls)})
     assert parse_settings(cls, flags(changed), None) == changed
     assert all(type(getattr(changed, f.name)) is type(getattr(default, f.name))

@@ -191,6 +191,25 @@ def test_deterministic_and_independent_of_other_seeds() -> None:
     np.testing.assert_allclose(a.episode_returns[1], d.episode_returns[0], rtol=1e-5)
 
 
+@pytest.mark.parametrize("loss", ["sac", "walker_perf"])
+def test_a_seed_trains_bitwise_the_same_whatever_shares_its_stack(loss: str) -> None:
+    """Seed 4 alone, second of two, and third of seven (other seeds around it): the same
+    parameters and Adam moments after 600 updates, bit for bit (flat, padded parameter
+    buffers; a contiguous critic gradient also with one seed)."""
+    def seed4(seeds: list[int]) -> list[torch.Tensor]:
+        t = LockstepTrainer(loss, pendulum, seeds, _small_hp(), buffer_capacity=1000)
+        t.train(700)
+        i, K = seeds.index(4), t.learner.params.n_critics
+        p, opt = t.learner.params, t.learner.critic_opt
+        return ([x[i] for x in p.actor] + [x[i * K:(i + 1) * K] for x in (*p.critic, *p.target)]
+                + [x[i * K:(i + 1) * K] for x in (*opt.exp_avg, *opt.exp_avg_sq)])
+
+    alone = seed4([4])
+    for seeds in ([3, 4], [9, 0, 4, 1, 2, 7, 8]):
+        others = seed4(seeds)
+        assert all(torch.equal(x, y) for x, y in zip(alone, others, strict=True)), seeds
+
+
 def test_policy_is_batched_over_seeds_and_bounded() -> None:
     res = train_lockstep("sac", pendulum, [0, 1], _small_hp(), total_steps=110)
     obs = np.random.default_rng(0).normal(size=(2, 7, S)).astype(np.float32)

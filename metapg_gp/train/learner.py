@@ -2,7 +2,7 @@
 
 The order inside an update is SB3 SAC's, as in :class:`metapg_gp.train.sb3.EvolvedSAC`:
 critic loss -> critic Adam step -> policy loss with the updated critics -> actor Adam step ->
-Polyak update of the targets (``torch._foreach_lerp_``). Both passes get the same noise.
+Polyak update of the targets (one ``lerp_`` over their flat buffer). Both passes get the same noise.
 
 A seed whose loss is non-finite is frozen before the step is applied: from then on its
 gradients are zeroed and its Adam moments are zero, so its actor and critics stop changing
@@ -49,15 +49,17 @@ class LockstepLearner:
         self.tau = hp.tau
         self.n_seeds = params.n_seeds
         K, A = params.n_critics, params.act_dim
-        self.critic_opt = StackedAdam(params.critic, lr=hp.learning_rate)
-        self.actor_opt = StackedAdam(params.actor, lr=hp.learning_rate)
+        self.critic_opt = StackedAdam(params.critic, lr=hp.learning_rate,
+                                      flat=params.flat["critic"])
+        self.actor_opt = StackedAdam(params.actor, lr=hp.learning_rate,
+                                     flat=params.flat["actor"])
         target = detached(params.target)
         # Critic pass: only the critics record gradients; policy pass: only the actor.
         self._critic_nets = StackedNetworks(detached(params.actor), params.critic, target, K, A)
         self._policy_nets = StackedNetworks(params.actor, detached(params.critic), target, K, A)
         self._act_nets = StackedNetworks(detached(params.actor), [], [], K, A)
-        self._target = target
-        self._critic_alias = detached(params.critic)
+        self._target_flat = params.flat["target"]
+        self._critic_flat = params.flat["critic"]
         self.frozen = torch.zeros(self.n_seeds, dtype=torch.bool)
         self.any_frozen = False
         self.messages = [""] * self.n_seeds
@@ -96,7 +98,7 @@ class LockstepLearner:
             self._diagnose(batch.s, grads, entropy_noise)
         self.actor_opt.step(grads)
 
-        torch._foreach_lerp_(self._target, self._critic_alias, self.tau)
+        self._target_flat.lerp_(self._critic_flat, self.tau)
         self.updates += 1
         return ok
 

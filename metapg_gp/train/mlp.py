@@ -134,7 +134,9 @@ class _Critic(torch.autograd.Function):
         S, K = ctx.dims  # type: ignore[attr-defined]
         n = (len(saved) + 1) // 2
         N, B = g_q.shape[0], g_q.shape[1]
-        g = g_q.transpose(1, 2).reshape(N * K, B, 1)
+        # contiguous: with one seed the reshape is a strided view, and a strided sum over B
+        # rounds differently from the contiguous one every other stack size gets
+        g = g_q.transpose(1, 2).reshape(N * K, B, 1).contiguous()
         D = saved[0].shape[-1]
         cols = slice(0 if need[0] else S, D if need[1] else S)
         d_x, grads = _backward(saved[:n], saved[n:], g, need[3:],

@@ -9,6 +9,16 @@ leading dims, so they run unchanged on ``[N, B, d]`` tensors, and because seed `
 depends only on seed ``i``'s parameters, the gradient of the sum of the N per-seed losses is
 each seed's own gradient.
 
+**Flat storage.** Each group of layers (actor, critics, targets) lives in one flat buffer,
+zero-padded to a multiple of :data:`FLAT_ALIGN` floats, and the layer tensors are views of it.
+The optimizer and the Polyak update then run as one kernel over the whole buffer with no
+scalar remainder: torch's vectorized kernels compute the last ``numel % 8`` elements of a
+tensor in a scalar loop, and for Adam's second moment the two paths round differently (the
+vector one fuses a multiply-add). Per-layer tensors put a seed's 1-wide output bias in that
+remainder or not depending on how many seeds share the stack, which made a seed's training
+depend on its batch-mates (``docs/results/spread``); in a padded flat buffer every element
+is in the vector body, whatever the stack's size or the seed's position in it.
+
 The architecture and init are SB3 SAC's (``create_mlp``, torch's default ``nn.Linear`` init):
 actor ``S -> 256 -> 256 -> (mu, log_std)`` with ReLU and ``log_std`` clamped to [-20, 2],
 critics ``S + A -> 256 -> 256 -> 1``, targets initialized as copies of the critics. The two
@@ -27,13 +37,36 @@ from torch import Tensor
 from metapg_gp.language.nets import DistParams, MLPNetworks
 from metapg_gp.train.mlp import actor_forward, critic_forward
 
+FLAT_ALIGN = 64
+"""Floats a flat parameter buffer is padded to a multiple of (covers AVX-512's 16 lanes,
+unrolled)."""
 
-def _empty_layers(groups: int, sizes: Sequence[int]) -> list[Tensor]:
-    """``[W1, b1, W2, b2, ...]`` with ``W: [G, in, out]`` and ``b: [G, 1, out]``."""
-    out: list[Tensor] = []
+
+def layer_shapes(groups: int, sizes: Sequence[int]) -> list[tuple[int, int, int]]:
+    """Shapes of ``[W1, b1, W2, b2, ...]``: ``W: [G, in, out]``, ``b: [G, 1, out]``."""
+    out: list[tuple[int, int, int]] = []
     for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
-        out += [torch.empty(groups, fan_in, fan_out), torch.empty(groups, 1, fan_out)]
+        out += [(groups, fan_in, fan_out), (groups, 1, fan_out)]
     return out
+
+
+def flat_buffer(shapes: Sequence[Sequence[int]], device: torch.device | str = "cpu"
+                ) -> tuple[Tensor, list[Tensor]]:
+    """A zeroed flat buffer padded to a multiple of :data:`FLAT_ALIGN` and one contiguous
+    view of it per shape, in order."""
+    sizes = [math.prod(s) for s in shapes]
+    flat = torch.zeros(math.ceil(sum(sizes) / FLAT_ALIGN) * FLAT_ALIGN, device=device)
+    return flat, views_of(flat, shapes)
+
+
+def views_of(flat: Tensor, shapes: Sequence[Sequence[int]]) -> list[Tensor]:
+    """The consecutive views of ``flat`` with ``shapes`` (see :func:`flat_buffer`)."""
+    views, offset = [], 0
+    for shape in shapes:
+        n = math.prod(shape)
+        views.append(flat[offset:offset + n].view(*shape))
+        offset += n
+    return views
 
 
 def _uniform_init(layers: Sequence[Tensor], sizes: Sequence[int], gen: torch.Generator) -> None:
@@ -57,6 +90,8 @@ class StackedParams:
         n_seeds: N.
         n_critics: K.
         act_dim: A.
+        flat: The flat buffer each group's layers are views of (``"actor"``, ``"critic"``,
+            ``"target"``; see the module docstring).
     """
 
     actor: list[Tensor]
@@ -65,6 +100,7 @@ class StackedParams:
     n_seeds: int
     n_critics: int
     act_dim: int
+    flat: dict[str, Tensor]
 
     @classmethod
     def init(cls, generators: Sequence[torch.Generator], obs_dim: int, act_dim: int, *,
@@ -82,8 +118,10 @@ class StackedParams:
             device: Where the parameters live.
         """
         N, K, H = len(generators), n_critics, hidden[-1]
-        actor = _empty_layers(N, [obs_dim, *hidden, 2 * act_dim])
-        critic = _empty_layers(N * K, [obs_dim + act_dim, *hidden, 1])
+        actor_shapes = layer_shapes(N, [obs_dim, *hidden, 2 * act_dim])
+        critic_shapes = layer_shapes(N * K, [obs_dim + act_dim, *hidden, 1])
+        flat_actor, actor = flat_buffer(actor_shapes)
+        flat_critic, critic = flat_buffer(critic_shapes)
         for i, gen in enumerate(generators):
             _uniform_init([t[i] for t in actor[:-2]], [obs_dim, *hidden], gen)
             # SB3's mu and log_std are two Linear(H, A): draw them one after the other.
@@ -93,12 +131,14 @@ class StackedParams:
             for k in range(K):
                 _uniform_init([t[i * K + k] for t in critic],
                               [obs_dim + act_dim, *hidden, 1], gen)
-        actor = [t.to(device) for t in actor]
-        critic = [t.to(device) for t in critic]
-        target = [t.clone() for t in critic]
+        flat = {"actor": flat_actor.to(device), "critic": flat_critic.to(device)}
+        flat["target"] = flat["critic"].clone()
+        actor = views_of(flat["actor"], actor_shapes)
+        critic = views_of(flat["critic"], critic_shapes)
+        target = views_of(flat["target"], critic_shapes)
         for t in (*actor, *critic):
             t.requires_grad_(True)
-        return cls(actor, critic, target, N, K, act_dim)
+        return cls(actor, critic, target, N, K, act_dim, flat)
 
     def load_seed(self, i: int, nets: MLPNetworks) -> None:
         """Copy a reference :class:`~metapg_gp.language.nets.MLPNetworks` into seed ``i``
