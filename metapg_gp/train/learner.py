@@ -13,17 +13,27 @@ of every batched matmul and elementwise kernel and are not affected.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor
 
-from metapg_gp.genome.compile import CompiledLoss
-from metapg_gp.language.nets import LossInputs, squash_log_prob, squash_sample
+from metapg_gp.language.nets import LossInputs, Networks, squash_log_prob, squash_sample
 from metapg_gp.train.hyperparams import SACHyperparams
 from metapg_gp.train.mlp import actor_forward
 from metapg_gp.train.optim import StackedAdam
 from metapg_gp.train.stacked import StackedNetworks, StackedParams, detached
+
+
+class StackedLoss(Protocol):
+    """The two losses of every stacked agent ``[G]`` (a :class:`~metapg_gp.genome.compile.
+    CompiledLoss` or a :class:`~metapg_gp.genome.batch.CompiledBatch`)."""
+
+    def critic_loss(self, nets: Networks, batch: LossInputs, noise: Tensor | None) -> Tensor:
+        ...
+
+    def policy_loss(self, nets: Networks, batch: LossInputs, noise: Tensor | None) -> Tensor:
+        ...
 
 
 def loss_grads(loss: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
@@ -38,12 +48,12 @@ class LockstepLearner:
     """Stacked parameters, optimizers and the update of N seeds.
 
     Args:
-        loss: The compiled loss graph.
+        loss: The compiled losses of the stacked agents.
         params: Stacked parameters (see :class:`~metapg_gp.train.stacked.StackedParams`).
         hp: Hyperparameters (``learning_rate``, ``tau`` are used here).
     """
 
-    def __init__(self, loss: CompiledLoss, params: StackedParams, hp: SACHyperparams) -> None:
+    def __init__(self, loss: StackedLoss, params: StackedParams, hp: SACHyperparams) -> None:
         self.loss = loss
         self.params = params
         self.tau = hp.tau

@@ -1,5 +1,13 @@
-"""Lockstep trainer: N seeds of one loss graph trained at once in one process (docs/design.md
-"Compile and train"; the paper trains every candidate loss on several seeds, Sec. 3.3).
+"""Lockstep trainer: N seeds of one loss graph, or of each of K graphs, trained at once in one
+process (docs/design.md "Compile and train"; the paper trains every candidate loss on several
+seeds, Sec. 3.3).
+
+**Many candidates.** Given K graphs and S seeds the trainer runs K x S agents, slot
+``k * S + s`` being graph ``k`` with seed ``s`` (its env, buffer, networks, Adam state and
+random streams are those seed ``s`` has alone), and the graphs' losses are one batched
+function (:class:`~metapg_gp.genome.batch.CompiledBatch`). A slot trains bit for bit as its
+graph and seed train alone (``tests/test_batch.py``); :meth:`LockstepTrainer.result_of` gives
+each graph's result.
 
 Each seed has its own environment (``make_env(seed)``), replay buffer, networks and Adam
 state, and its own random streams (init, exploration, minibatches, loss noise), so a seed's
@@ -61,7 +69,7 @@ import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
-from metapg_gp.genome.compile import compile_graph
+from metapg_gp.genome.batch import compile_batch
 from metapg_gp.genome.graph import LossGraph
 from metapg_gp.status import Status
 from metapg_gp.train import runtime
@@ -158,11 +166,13 @@ class LockstepTrainer:
     """Train N seeds of one loss graph together (see the module docstring).
 
     Args:
-        graph: Loss graph, zoo name or graph JSON path.
+        graph: Loss graph, zoo name or graph JSON path, or a list of K of them (see the module
+            docstring: K x N agents).
         make_env: ``make_env(seed) -> gymnasium.Env`` with Box observation and action spaces,
             or a ``same_step`` :class:`gymnasium.vector.VectorEnv` of E such envs (see the
             module docstring).
-        seeds: One seed per agent (N = its length); also seeds each env's first reset.
+        seeds: One seed per agent of each graph (N = its length); also seeds each env's
+            first reset.
         hyperparams: SAC hyperparameters (paper defaults).
         device: Torch device of networks and buffers (CPU is the default and tested path).
         threads: Torch intra-op threads while training (default 1; None: torch's current
@@ -180,7 +190,7 @@ class LockstepTrainer:
             is more than 1, else as ``make_env`` returns: a vector env's ``num_envs`` or 1).
     """
 
-    def __init__(self, graph: LossGraph | str,
+    def __init__(self, graph: LossGraph | str | Sequence[LossGraph | str],
                  make_env: Callable[[int], gym.Env | VectorEnv],
                  seeds: Sequence[int], hyperparams: SACHyperparams | None = None, *,
                  device: torch.device | str = "cpu",
@@ -192,21 +202,26 @@ class LockstepTrainer:
         if not seeds:
             raise ValueError("LockstepTrainer needs at least one seed")
         self.hp = hyperparams or SACHyperparams()
-        self.graph = get_loss(graph)
-        self.loss = compile_graph(self.graph)
+        self.graphs = ([get_loss(graph)] if isinstance(graph, (LossGraph, str))
+                       else [get_loss(g) for g in graph])
+        if not self.graphs:
+            raise ValueError("LockstepTrainer needs at least one graph")
+        self.graph = self.graphs[0]
         self.seeds = tuple(int(s) for s in seeds)
+        self.loss = compile_batch(self.graphs, len(self.seeds))
+        self.slot_seeds = self.seeds * len(self.graphs)  # graph-major: slot k * S + s
         self.device = torch.device(device)
         if envs_per_seed is None and self.hp.envs_per_seed != 1:
             envs_per_seed = self.hp.envs_per_seed
         if envs_per_seed is not None and envs_per_seed < 1:
             raise ValueError(f"envs_per_seed must be at least 1, got {envs_per_seed}")
-        self.envs = SeedEnvs(make_env, self.seeds, envs_per_seed, self.hp.gamma)
+        self.envs = SeedEnvs(make_env, self.slot_seeds, envs_per_seed, self.hp.gamma)
         self.vector, self.envs_per_seed = self.envs.vector, self.envs.envs_per_seed
         E = self.envs_per_seed
         self.obs_dim, self.act_dim = self.envs.obs_dim, self.envs.act_dim
         self.low, self.high = self.envs.low, self.envs.high
         self.threads = threads
-        N = len(self.seeds)
+        N = len(self.slot_seeds)
         self.check_every = check_every
         self.sweep_every = sweep_every
         self.flush_denormal = flush_denormal and self.device.type == "cpu"
@@ -215,7 +230,7 @@ class LockstepTrainer:
         capacity = buffer_capacity or self.hp.buffer_size
 
         hp, dev, S, A, B = self.hp, self.device, self.obs_dim, self.act_dim, self.hp.batch_size
-        streams = [seed_streams(s) for s in self.seeds]
+        streams = [seed_streams(s) for s in self.slot_seeds]
         self._np_rngs = [np.random.default_rng(c) for _, _, c in streams]
         params = StackedParams.init([torch.Generator().manual_seed(a) for a, _, _ in streams],
                                     S, A, hidden=hp.hidden, n_critics=hp.n_critics, device=dev)
@@ -223,7 +238,9 @@ class LockstepTrainer:
         self.buffer = StackedReplayBuffer(N, capacity, S, A, B, device=dev)
         self._gens = [torch.Generator(device=dev).manual_seed(b) for _, b, _ in streams]
         # EvolvedSAC seeds its entropy generator with the model's seed
-        self._entropy_gens = [torch.Generator(device=dev).manual_seed(s) for s in self.seeds]
+        self._entropy_gens = [torch.Generator(device=dev).manual_seed(s)
+                              for s in self.slot_seeds]
+        self._noise_counts = [n for n in self.loss.noise_counts for _ in self.seeds]
         self.log_every = log_every
         self._entropy_noise = torch.zeros(N, B, A, device=dev)
         self._log: dict[str, list] = {"updates": [], "entropy": [[] for _ in range(N)],
@@ -245,7 +262,7 @@ class LockstepTrainer:
 
     def __setstate__(self, state: dict[str, object]) -> None:
         self.__dict__.update(state)
-        self.loss = self.learner.loss = compile_graph(self.graph)
+        self.loss = self.learner.loss = compile_batch(self.graphs, len(self.seeds))
 
     # ------------------------------------------------------------------ running
     @contextlib.contextmanager
@@ -297,8 +314,8 @@ class LockstepTrainer:
     def _update(self, n: int) -> None:
         for _ in range(n):
             batch = self.buffer.sample(self._gens)
-            for k, gen in enumerate(self._gens):
-                self._noise[k].normal_(generator=gen)
+            for k, (gen, n) in enumerate(zip(self._gens, self._noise_counts, strict=True)):
+                self._noise[k, :n].normal_(generator=gen)
             log = self.log_every > 0 and (self.updates + 1) % self.log_every == 0
             if log:
                 for k, gen in enumerate(self._entropy_gens):
@@ -364,13 +381,26 @@ class LockstepTrainer:
         return StackedPolicy(self.learner.params.actor, self.act_dim, self.low, self.high)
 
     def result(self) -> LockstepResult:
+        """The result of every slot (seeds ``slot_seeds``; one graph: its seeds)."""
+        return self._result(slice(0, len(self.slot_seeds)))
+
+    def result_of(self, k: int) -> LockstepResult:
+        """The result of graph ``k`` alone: its N slots, as if it had been trained alone."""
+        S = len(self.seeds)
+        return self._result(slice(k * S, (k + 1) * S))
+
+    def _result(self, rows: slice) -> LockstepResult:
+        diag = self.diagnostics
         return LockstepResult(
-            seeds=self.seeds, status=self.status,
-            messages=tuple(self.learner.messages),
-            episode_returns=tuple(tuple(r) for r in self.envs.episode_returns),
-            episode_ends=tuple(tuple(e) for e in self.envs.episode_ends),
-            policy=self.policy(), env_steps=self.env_steps, updates=self.updates,
-            wall_time_s=self.wall_time_s, diagnostics=self.diagnostics)
+            seeds=self.slot_seeds[rows], status=self.status[rows],
+            messages=tuple(self.learner.messages[rows]),
+            episode_returns=tuple(tuple(r) for r in self.envs.episode_returns[rows]),
+            episode_ends=tuple(tuple(e) for e in self.envs.episode_ends[rows]),
+            policy=StackedPolicy([t[rows] for t in self.learner.params.actor], self.act_dim,
+                                 self.low, self.high),
+            env_steps=self.env_steps, updates=self.updates, wall_time_s=self.wall_time_s,
+            diagnostics={"updates": diag["updates"], "entropy": diag["entropy"][rows],
+                         "actor_grad_norm": diag["actor_grad_norm"][rows]})
 
     def close(self) -> None:
         self.envs.close()
