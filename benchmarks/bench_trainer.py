@@ -88,6 +88,15 @@ class Args:
     """lockstep updates under torch.profiler for the time breakdown (0 = skip)"""
     seed: int = 0
     """seed of the networks and the replay fill"""
+    batched_k: tuple[int, ...] = ()
+    """candidate losses per batched lockstep, K = 1 first (e.g. 1 4 12; empty: skip;
+    benchmarks/trainer/batched.py)"""
+    batched_hidden: tuple[int, ...] = (64, 256)
+    """hidden sizes of the batched measurement"""
+    batched_seeds: int = 2
+    """seeds per candidate in the batched measurement"""
+    evaluations: tuple[str, ...] = ()
+    """real evaluations in groups of each K, as ENV:BUDGET:CANDIDATES (e.g. pendulum:quick:20)"""
 
 
 def sac_update_flops(obs_dim: int, act_dim: int, hidden: int, batch: int,
@@ -358,8 +367,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     res = run_benchmark(args)
     print(format_table(res))
+    if args.batched_k:
+        from benchmarks.trainer import batched as trainer_batched
+
+        prev = trainer_batched.with_threads(args.threads)
+        try:
+            rows = trainer_batched.rates(args.batched_k, args.batched_seeds,
+                                         args.batched_hidden, args.batch_size, args.updates,
+                                         args.rounds)
+            evals = [row for spec in args.evaluations for row in trainer_batched.evaluations(
+                *_evaluation_spec(spec), ks=args.batched_k)]
+        finally:
+            torch.set_num_threads(prev)
+        print("", *trainer_batched.format_lines(rows, evals), sep="\n")
     print(f"\nre-run: {command('bench_trainer', args)}")
     return 0
+
+
+def _evaluation_spec(text: str) -> tuple[str, str, int]:
+    """``ENV:BUDGET:CANDIDATES`` -> its parts (SystemExit with one line when malformed)."""
+    parts = text.split(":")
+    if len(parts) != 3 or not parts[2].isdigit() or int(parts[2]) < 1:
+        raise SystemExit(f"error: --evaluations wants ENV:BUDGET:CANDIDATES, got {text!r}")
+    return parts[0], parts[1], int(parts[2])
 
 
 if __name__ == "__main__":

@@ -170,3 +170,31 @@ def test_every_trained_record_carries_its_busy_interval() -> None:
     for rec in trained:
         a, b = rec.extra["busy"]
         assert before <= a <= b <= time.time()
+
+
+@pytest.mark.parametrize("G", [1, 3])
+def test_async_groups_resume_to_the_uninterrupted_run(tmp_path: Path, G: int) -> None:
+    """With ``group`` 3 a worker gets three offspring at once; a run stopped at a generation
+    boundary (a group's members half joined) and resumed ends as the uninterrupted one."""
+    from metapg_gp.search.schedule import resume_run
+
+    whole = AsyncEvolution(config(group=G, generations=4), store=RunStore(":memory:")).run()
+    store = RunStore.create(tmp_path / "run", config(group=G, generations=1).to_dict())
+    with store:
+        AsyncEvolution(config(group=G, generations=1), store=store).run()
+    with RunStore.open(tmp_path / "run") as store:
+        again = resume_run(store, generations=4).run()
+    assert [i.key for i in again.front] == [i.key for i in whole.front]
+    assert rows(list(again.logbook)) == rows(list(whole.logbook))
+    assert again.evaluations == whole.evaluations
+
+
+def test_groups_keep_the_evaluation_budget() -> None:
+    trained = {}
+    for group in (1, 4):
+        store = RunStore(":memory:")
+        AsyncEvolution(config(group=group, generations=None, max_evaluations=13),
+                       store=store).run()
+        trained[group] = sum(e.source == "evaluated" for e in store.evaluations("train"))
+    assert trained[1] == 13
+    assert 13 <= trained[4] <= 13 + 3  # a group never starts once the budget is met

@@ -115,3 +115,48 @@ def test_shared_nodes_run_once() -> None:
 def test_every_zoo_loss_compiles_in_a_batch_with_sac(name: str) -> None:
     batch = compile_batch([get_loss("sac"), get_loss(name)], 1)
     assert batch.n_slots == 2 and batch.n_noise == max(batch.noise_counts)
+
+
+def test_evaluate_many_gives_each_graph_its_own_records_scores() -> None:
+    from tiny import TINY_HYPERPARAMS, tiny_budget
+
+    from metapg_gp.scoring.budgets import Hurdle
+    from metapg_gp.scoring.evaluate import evaluate, evaluate_many
+
+    # a hurdle on the tiny budget itself: 2 episodes, threshold in the middle of the pack
+    budget = tiny_budget("tiny-many", hurdle=Hurdle(train_episodes=2, eval_episodes=1,
+                                                    threshold=0.35, seeds=(7,),
+                                                    hyperparams=dict(TINY_HYPERPARAMS)))
+    graphs = [get_loss("sac"), blowup(), *mutants(4, seed=2), get_loss("pendulum_gen")]
+    many = evaluate_many(graphs, "pendulum", [0, 1], budget)
+    one = [evaluate(g, "pendulum", [0, 1], budget) for g in graphs]
+    assert [r.status for r in many] == [r.status for r in one]
+    assert Status.NONFINITE in [r.status for r in many]
+    for a, b in zip(many, one, strict=True):
+        assert a.scores == b.scores and a.per_seed == b.per_seed
+        assert a.extra.get("hurdle_f_perf") == b.extra.get("hurdle_f_perf")
+    trained = [r for r in many if "batch" in r.extra]
+    assert trained and all(r.extra["cpu_s"] > 0 for r in many if r.status is not Status.ERROR)
+
+
+@pytest.mark.slow
+def test_a_generational_run_in_groups_stores_the_records_of_one_by_one() -> None:
+    from tiny import tiny_budget
+
+    from metapg_gp.scoring.budgets import register_budget
+    from metapg_gp.search.config import EvolutionConfig
+    from metapg_gp.search.evolve import Evolution
+    from metapg_gp.search.store import RunStore
+
+    register_budget(tiny_budget("tiny-groups", episodes=2), overwrite=True)
+    cfg = dict(population=4, generations=1, budget="tiny-groups", hurdle=False, seed=5,
+               train_seeds=(0, 1))
+    runs = {}
+    for group in (1, 4):
+        store = RunStore(":memory:")
+        Evolution(EvolutionConfig(group=group, **cfg), store=store).run()  # type: ignore[arg-type]
+        runs[group] = {e.key: e.record for e in store.evaluations("train")}
+    assert runs[1].keys() == runs[4].keys()
+    for key, record in runs[1].items():
+        assert runs[4][key].scores == record.scores and runs[4][key].status == record.status
+    assert any(r.extra.get("batch", 1) > 1 for r in runs[4].values())

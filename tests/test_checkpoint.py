@@ -17,8 +17,9 @@ import torch
 from cli_helpers import kill_when
 from tiny import tiny_budget
 
-from metapg_gp.scoring import evaluate as ev
+from metapg_gp.scoring import training as ev
 from metapg_gp.scoring.budgets import get_budget
+from metapg_gp.scoring.evaluate import evaluate
 from metapg_gp.search.store import RunStore
 from metapg_gp.status import Status
 from metapg_gp.train import checkpoint
@@ -31,7 +32,7 @@ def _trainer(graph: str = "sac", envs_per_seed: int = 1) -> LockstepTrainer:
     spec = get_budget("quick").spec("pendulum")
     hp = spec.hyperparams.with_(hidden=(16, 16), learning_starts=100,
                                 envs_per_seed=envs_per_seed)
-    return LockstepTrainer(graph, partial(ev._make_env, spec), [3, 4], hp,
+    return LockstepTrainer(graph, partial(ev.make_env, spec), [3, 4], hp,
                            buffer_capacity=1000, log_every=50)
 
 
@@ -84,7 +85,7 @@ def test_a_checkpoint_never_continues_another_run(tmp_path: Path) -> None:
 
 def test_envs_that_unpickle_fresh_are_refused(tmp_path: Path) -> None:
     spec = get_budget("quick").spec("ant")
-    trainer = LockstepTrainer("sac", partial(ev._make_env, spec), [0],
+    trainer = LockstepTrainer("sac", partial(ev.make_env, spec), [0],
                               spec.hyperparams.with_(hidden=(16, 16)), buffer_capacity=100)
     with pytest.raises(TypeError, match="AntEnv pickles as its constructor arguments"):
         checkpoint.save(trainer, tmp_path / "c.pt", {})
@@ -96,7 +97,7 @@ def test_a_checkpoint_of_a_dm_control_env_loads_headless(tmp_path: Path) -> None
     headless import: load() must keep MUJOCO_GL=disable then, or dm_control loads GLFW (and
     tries a display) in the process that resumes."""
     spec = get_budget("quick").spec("cartpole")
-    trainer = LockstepTrainer("sac", partial(ev._make_env, spec), [0],
+    trainer = LockstepTrainer("sac", partial(ev.make_env, spec), [0],
                               spec.hyperparams.with_(hidden=(16, 16)), buffer_capacity=100)
     checkpoint.save(trainer, tmp_path / "c.pt", {"run": 1})
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
@@ -112,7 +113,7 @@ def test_a_checkpoint_of_a_dm_control_env_loads_headless(tmp_path: Path) -> None
 
 def test_interrupted_evaluation_resumes_to_the_uninterrupted_record(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    plain = ev.evaluate("sac", "pendulum", [0, 1], TINY)
+    plain = evaluate("sac", "pendulum", [0, 1], TINY)
     path = tmp_path / "c.pt"
     save = checkpoint.Checkpoint.save
     calls: list[int] = []
@@ -125,23 +126,23 @@ def test_interrupted_evaluation_resumes_to_the_uninterrupted_record(
 
     monkeypatch.setattr(checkpoint.Checkpoint, "save", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        ev.evaluate("sac", "pendulum", [0, 1], TINY, checkpoint=str(path))
+        evaluate("sac", "pendulum", [0, 1], TINY, checkpoint=str(path))
     assert path.is_file()
     monkeypatch.setattr(checkpoint.Checkpoint, "save", save)
-    again = ev.evaluate("sac", "pendulum", [0, 1], TINY, checkpoint=str(path))
+    again = evaluate("sac", "pendulum", [0, 1], TINY, checkpoint=str(path))
     assert again.status == plain.status and again.scores == plain.scores
     assert again.per_seed == plain.per_seed
     assert again.extra["curves"] == plain.extra["curves"]
     assert again.extra["resumed_at_step"] == calls[-1] == 5 * 600 // ev.TRAIN_CHUNKS
     assert "resumed_at_step" not in plain.extra and not path.exists()
-    other = ev.evaluate("sac", "pendulum", [0, 2], TINY, checkpoint=str(path))
+    other = evaluate("sac", "pendulum", [0, 2], TINY, checkpoint=str(path))
     assert "resumed_at_step" not in other.extra  # the file (gone) was not this run's anyway
 
 
 def test_failed_training_removes_its_checkpoint(tmp_path: Path) -> None:
     path = tmp_path / "c.pt"
     short = tiny_budget("tiny-limit", cpu_s_per_seed_step=1e-12)
-    rec = ev.evaluate("sac", "pendulum", [0], short, checkpoint=str(path))
+    rec = evaluate("sac", "pendulum", [0], short, checkpoint=str(path))
     assert rec.status is Status.TIMED_OUT and not path.exists()
 
 

@@ -175,7 +175,7 @@ def test_a_promotion_in_flight_is_not_promoted_twice() -> None:
         _fake(evo, d, 1, v)
     assert evo._promotion() == ("a", 2)
     pending = type("P", (), {"key": evo.rungs.key("a", 2)})()
-    evo._inflight[7] = (None, pending)  # type: ignore[assignment]
+    evo._inflight[7] = [(None, pending)]  # type: ignore[list-item]
     assert evo._promotion() is None  # floor(3 / 3) = 1: only "a", and it is running
 
 

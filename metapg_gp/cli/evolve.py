@@ -84,6 +84,9 @@ def evolve_cmd(
                                     help="Share of offspring made by cone crossover (paper: "
                                          "0, mutation only)."),
     hurdle_env: str = typer.Option(None, "--hurdle-env", help="Env of the hurdle."),
+    group: int = typer.Option(None, "--group",
+                              help="Candidates of one rung a worker trains together as one "
+                                   "lockstep (records as one by one; default 1)."),
     fidelity: str = typer.Option(None, "--fidelity",
                                  help="A fidelity ladder (successive halving: pendulum, "
                                       "cartpole); implies --schedule async."),
@@ -120,13 +123,14 @@ def evolve_cmd(
     at_least(remutate, 0, "--remutate")
     at_least(tournament, 1, "--tournament")
     at_least(sample, 1, "--sample")
+    at_least(group, 1, "--group")
     config = resolve_config(preset, seeds=seeds, toml=config_file, overrides={
         "seed": seed, "env": env, "budget": budget, "protocol": protocol, "kappa": kappa,
         "objectives": _objectives(objectives), "device": device, "threads": threads,
         "schedule": schedule or ("async" if fidelity else None), "fidelity": fidelity,
         "remutate": remutate, "mutation": mutation,
         "selection": selection, "tournament": tournament, "sample": sample,
-        "crossover": crossover,
+        "crossover": crossover, "group": group,
         "hurdle_env": hurdle_env,
         "generations": generations, "population": population,
         "max_evaluations": max_evaluations, "max_cpu_hours": max_cpu_hours,

@@ -1,5 +1,9 @@
 """``evaluate(graph, env, seeds, budget) -> EvalResult``: the paper's Eval(L, E) (Sec. 3.2-3.3).
 
+:func:`evaluate_many` evaluates K graphs at once, trained together as K x N agents of one
+lockstep (docs/design.md "Many candidates in one lockstep"), each record equal in its scores to
+the graph's own :func:`evaluate`.
+
 One call: consistency and learning-signal checks (no training for graphs that cannot learn),
 the hurdle (App. A "Hurdle evaluations"), training of all seeds on the training config,
 deterministic zero-shot evaluation on the training config and the generalization grid, then
@@ -19,154 +23,31 @@ import math
 import time
 import traceback
 from collections.abc import Mapping, Sequence
-from functools import partial
 from typing import Any
 
 import numpy as np
 
 from metapg_gp import __version__
-from metapg_gp.envs import get_env
-from metapg_gp.envs.grid import evaluate_policy_grid
-from metapg_gp.envs.spec import EnvSpec
 from metapg_gp.errors import ConfigError, MetaPGError
 from metapg_gp.genome.fingerprint import fingerprint as graph_fingerprint
 from metapg_gp.genome.graph import LossGraph
-from metapg_gp.scoring import fitness
-from metapg_gp.scoring.budgets import Budget, Hurdle, get_budget
+from metapg_gp.scoring.budgets import Budget, get_budget
 from metapg_gp.scoring.records import EvalResult, Status
+from metapg_gp.scoring.training import (
+    CPUDeadline,
+    EvaluationError,
+    failed,
+    hurdle_score,
+    hurdle_spec,
+    is_physics_error,
+    score,
+    train_graph,
+    train_lockstep,
+)
 from metapg_gp.train import runtime
-from metapg_gp.train.hyperparams import SACHyperparams
 from metapg_gp.zoo import get_loss
 
-TRAIN_CHUNKS = 20  # the CPU limit is checked between chunks of training
 ENGINES = ("lockstep", "sb3")
-
-
-class _EvaluationError(Exception):
-    def __init__(self, status: Status, message: str) -> None:
-        super().__init__(message)
-        self.status = status
-
-
-def _is_physics_error(exc: BaseException) -> bool:
-    return type(exc).__name__ == "PhysicsError"  # dm_control.rl.control, without importing it
-
-
-class _CPUDeadline:
-    """A limit on the CPU seconds of this process (None: no limit)."""
-
-    def __init__(self, limit_s: float | None) -> None:
-        self.limit_s = limit_s
-        self.start = time.process_time()
-        self.before = 0.0  # CPU seconds spent before a checkpoint this run resumed from
-
-    def used(self) -> float:
-        return time.process_time() - self.start + self.before
-
-    def check(self, done: int, total: int) -> None:
-        if self.limit_s is None or done >= total:
-            return
-        used = self.used()
-        if used > self.limit_s:
-            raise _EvaluationError(Status.TIMED_OUT,
-                                   f"CPU budget exceeded: {used:.0f} CPU-s after {done} of "
-                                   f"{total} training steps (limit {self.limit_s:.0f} CPU-s)")
-
-
-def _train_graph(graph: LossGraph, spec: EnvSpec, seeds: Sequence[int], episodes: int,
-                 hp: SACHyperparams, device: str, deadline: _CPUDeadline, engine: str,
-                 threads: int | None, checkpoint: Any = None) -> Any:
-    """Train all seeds; raises _EvaluationError for non-finite seeds or a spent CPU limit.
-
-    With ``checkpoint``, lockstep training starts from its file when it holds this run and
-    saves itself there after every chunk but the last (:mod:`metapg_gp.train.checkpoint`).
-    """
-    if engine == "sb3":
-        from metapg_gp.train.baselines import train_sb3
-
-        run = train_sb3("evolved-sac", spec, seeds, episodes, hp, graph=graph, threads=threads)
-        if any(s is not Status.OK for s in run.status):
-            raise _EvaluationError(Status.NONFINITE, next(m for m in run.messages if m))
-        return run
-    from metapg_gp.train.lockstep import LockstepTrainer
-
-    total = episodes * spec.episode_length
-    resumed = checkpoint.load() if checkpoint is not None else None
-    if resumed is not None:
-        trainer, meta = resumed
-        done, deadline.before = int(meta["done"]), float(meta["cpu_s"])
-    else:
-        trainer = LockstepTrainer(graph, partial(_make_env, spec), seeds, hp, device=device,
-                                  threads=threads, buffer_capacity=min(hp.buffer_size, total))
-        done = 0
-    try:
-        chunk = max(1, math.ceil(total / TRAIN_CHUNKS))
-        while done < total:
-            step = min(chunk - done % chunk, total - done)  # chunk boundaries, resumed or not
-            result = trainer.train(step)
-            done += step
-            if any(s is not Status.OK for s in result.status):
-                bad = [m for m in result.messages if m]
-                raise _EvaluationError(Status.NONFINITE, bad[0] if bad else "non-finite training")
-            deadline.check(done, total)
-            if checkpoint is not None and done < total:
-                checkpoint.save(trainer, done, deadline.used())
-        return result
-    finally:
-        trainer.close()
-
-
-def _make_env(spec: EnvSpec, seed: int) -> Any:
-    return spec.make(seed=seed)  # a module function: vector envs keep it, checkpoints pickle it
-
-
-def _normalized_grid(policy: Any, spec: EnvSpec, configs: list[dict[str, float]],
-                     episodes: int, seeds: Sequence[int]) -> np.ndarray:
-    """Normalized returns ``[n_seeds, n_configs, episodes]``; raises on divergence."""
-    raw = evaluate_policy_grid(policy, spec, configs, episodes, list(seeds),
-                               n_policies=len(seeds), max_batch=512)
-    if not np.isfinite(raw).all():
-        raise _EvaluationError(Status.SIMULATOR_DIVERGED, "non-finite returns in evaluation")
-    return spec.normalize(raw)
-
-
-def _hurdle(graph: LossGraph, hurdle: Hurdle, env: str | None, device: str,
-            deadline: _CPUDeadline, threads: int | None) -> float:
-    spec = get_env(env or hurdle.env, protocol=hurdle.protocol)
-    hp = spec.hyperparams.with_(**hurdle.hyperparams)
-    result = _train_graph(graph, spec, hurdle.seeds, hurdle.train_episodes, hp, device, deadline,
-                          "lockstep", threads)
-    norm = _normalized_grid(result.policy, spec, [spec.config()], hurdle.eval_episodes,
-                            hurdle.seeds)
-    return float(fitness.f_perf(norm[:, 0]).mean())
-
-
-def _score(run: Any, spec: EnvSpec, seeds: Sequence[int], budget: Budget, kappa: float,
-           reference_std: tuple[float, float] | None
-           ) -> tuple[dict[str, float], dict[str, list[float]], dict[str, Any]]:
-    """Eq. 1-3 from a trained run's deterministic policies on the training config and grid."""
-    grid = budget.grid(spec)  # the spec's grid, thinned by some budgets
-    configs = [spec.config()] + [cfg for _, _, cfg in grid]
-    norm = _normalized_grid(run.policy, spec, configs, budget.eval_episodes_for(spec),
-                            seeds)
-    perf = fitness.f_perf(norm[:, 0])
-    by_param: dict[str, list[int]] = {}
-    for k, (param, _, _) in enumerate(grid, start=1):
-        by_param.setdefault(param, []).append(k)
-    gen = fitness.f_gen({p: norm[:, idx] for p, idx in by_param.items()})
-    per_config = {}
-    for p, idx in by_param.items():
-        per_seed = norm[:, idx].mean(axis=-1)  # [seeds, values]
-        values = [grid[k - 1][1] for k in idx]
-        per_config[p] = {"values": [list(v) if isinstance(v, tuple) else v for v in values],
-                         "mean": per_seed.mean(axis=0).tolist(),
-                         "std": per_seed.std(axis=0).tolist(),
-                         "per_seed": per_seed.tolist()}
-    extra = {"per_config": per_config, "curves": [list(r) for r in run.episode_returns],
-             "train_wall_time_s": run.wall_time_s, "env_steps": run.env_steps,
-             "updates": run.updates, "diagnostics": getattr(run, "diagnostics", {})}
-    scores = fitness.summarize(perf, gen, kappa=kappa, reference_std=reference_std)
-    return scores, {"f_perf": perf.tolist(), "f_gen": gen.tolist()}, extra
 
 
 def _check_seeds(seeds: Any) -> list[int]:
@@ -219,11 +100,12 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         fingerprint: The graph's fingerprint digest when already computed (the run store's
             driver passes it, so the graph is not hashed twice).
         checkpoint: A file where lockstep training saves itself after every
-            1/:data:`TRAIN_CHUNKS` of its steps and resumes from when it holds this same
-            evaluation (the run store's driver passes one per evaluation key); deleted when
-            training ends. A resumed evaluation gives the record of an uninterrupted one
-            (``cpu_s`` counts both parts) with ``extra["resumed_at_step"]``; an env that does
-            not pickle trains on without checkpoints (``extra["checkpoint_off"]``).
+            1/:data:`~metapg_gp.scoring.training.TRAIN_CHUNKS` of its steps and resumes
+            from when it holds this same evaluation (the run store's driver passes one per
+            evaluation key); deleted when training ends. A resumed evaluation gives the
+            record of an uninterrupted one (``cpu_s`` counts both parts) with
+            ``extra["resumed_at_step"]``; an env that does not pickle trains on without
+            checkpoints (``extra["checkpoint_off"]``).
 
     Returns:
         The record: scores ``f_perf``, ``f_gen``, their stds, ``f_perf_adj``, ``f_gen_adj``
@@ -235,7 +117,7 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
     start, cpu0 = time.monotonic(), time.process_time()
     record: dict[str, Any] = {"env": str(env), "budget": getattr(budget, "name", str(budget))}
     digest = fingerprint
-    hurdle_score: float | None = None  # kept in a rejected record (the population plot's x)
+    kept_hurdle: float | None = None  # kept in a rejected record (the population plot's x)
     try:
         record["seeds"] = seeds = _check_seeds(seeds)
         record["kappa"] = kappa = _check_kappa(kappa)
@@ -248,23 +130,26 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         hp = plan.hp(spec).with_(**dict(hyperparams or {}))
         extra: dict[str, Any] = {"budget": plan.describe(spec), "protocol": spec.protocol,
                                  "hyperparams": hp.to_dict(), "algorithm": algorithm}
-        deadline = _CPUDeadline(plan.cpu_limit_s(spec, len(seeds)))
+        deadline = CPUDeadline(plan.cpu_limit_s(spec, len(seeds)))
         saver: Any = None  # a metapg_gp.train.checkpoint.Checkpoint
         if algorithm == "graph":
             graph = get_loss(graph)
             if digest is None:
                 fp = graph_fingerprint(graph)
                 if not fp.valid:
-                    raise _EvaluationError(fp.status, fp.reason or "invalid graph")
+                    raise EvaluationError(fp.status, fp.reason or "invalid graph")
                 digest = fp.digest
             if hurdle and plan.hurdle is not None:
-                score = hurdle_score = _hurdle(graph, plan.hurdle, hurdle_env, device,
-                                               deadline, threads)
-                extra["hurdle_f_perf"] = score
-                if score < plan.hurdle.threshold:
-                    raise _EvaluationError(
+                h_spec, h_hp = hurdle_spec(plan.hurdle, hurdle_env)
+                h_run = train_graph(graph, h_spec, plan.hurdle.seeds,
+                                    plan.hurdle.train_episodes, h_hp, device, deadline,
+                                    "lockstep", threads)
+                kept_hurdle = hurdle_f = hurdle_score(h_run, plan.hurdle, h_spec)
+                extra["hurdle_f_perf"] = hurdle_f
+                if hurdle_f < plan.hurdle.threshold:
+                    raise EvaluationError(
                         Status.HURDLE_FAILED, f"hurdle {hurdle_env or plan.hurdle.env}: "
-                                              f"normalized return {score:.3f} < "
+                                              f"normalized return {hurdle_f:.3f} < "
                                               f"{plan.hurdle.threshold}")
             if checkpoint is not None and engine == "lockstep":
                 from metapg_gp.train.checkpoint import Checkpoint
@@ -275,8 +160,8 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
                     "budget": plan.name, "hyperparams": hp.to_dict(),
                     "episodes": plan.episodes(spec), "device": str(device)})
             try:
-                run = _train_graph(graph, spec, seeds, plan.episodes(spec), hp, device,
-                                   deadline, engine, threads, saver)
+                run = train_graph(graph, spec, seeds, plan.episodes(spec), hp, device,
+                                  deadline, engine, threads, saver)
             except Exception:  # training ended (an interrupt keeps the checkpoint)
                 if saver is not None:
                     saver.remove()
@@ -293,16 +178,16 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
             digest = algorithm
             run = train_sb3(algorithm, spec, seeds, plan.episodes(spec), hp, threads=threads)
             if any(s is not Status.OK for s in run.status):
-                raise _EvaluationError(Status.NONFINITE, next(m for m in run.messages if m))
+                raise EvaluationError(Status.NONFINITE, next(m for m in run.messages if m))
         with runtime.torch_threads(threads):
-            scores, per_seed, more = _score(run, spec, seeds, plan, kappa, reference_std)
+            scores, per_seed, more = score(run, spec, seeds, plan, kappa, reference_std)
         extra.update(more)
         extra["cpu_s"] = time.process_time() - cpu0 + deadline.before
         return EvalResult(fingerprint=digest, status=Status.OK, scores=scores,
                           per_seed=per_seed, extra=extra,
                           wall_time=time.monotonic() - start, **record)
-    except _EvaluationError as exc:
-        kept = {} if hurdle_score is None else {"hurdle_f_perf": hurdle_score}
+    except EvaluationError as exc:
+        kept = {} if kept_hurdle is None else {"hurdle_f_perf": kept_hurdle}
         return EvalResult.failure(exc.status, str(exc), fingerprint=digest, extra=kept,
                                   wall_time=time.monotonic() - start, **record)
     except MetaPGError as exc:  # bad arguments: one line, no traceback
@@ -310,9 +195,162 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
                                   fingerprint=digest, wall_time=time.monotonic() - start,
                                   **record)
     except Exception as exc:  # noqa: BLE001 - never raises (docs/design.md "Failure rules")
-        status = Status.SIMULATOR_DIVERGED if _is_physics_error(exc) else Status.ERROR
+        status = Status.SIMULATOR_DIVERGED if is_physics_error(exc) else Status.ERROR
         text = f"{type(exc).__name__}: {exc}"
         if status is Status.ERROR:
             text += "\n" + traceback.format_exc(limit=5)
         return EvalResult.failure(status, text, fingerprint=digest,
                                   wall_time=time.monotonic() - start, **record)
+
+
+def evaluate_many(graphs: Sequence[LossGraph | str], env: str, seeds: Sequence[int],
+                  budget: str | Budget = "quick", *, kappa: float = 1.0, hurdle: bool = True,
+                  device: str = "cpu", reference_std: tuple[float, float] | None = None,
+                  protocol: str | None = None, threads: int | None = runtime.DEFAULT_THREADS,
+                  hyperparams: Mapping[str, Any] | None = None, hurdle_env: str | None = None,
+                  task: str | None = None,
+                  fingerprints: Sequence[str | None] | None = None) -> list[EvalResult]:
+    """:func:`evaluate` of K graphs (lockstep engine), trained together; never raises.
+
+    The hurdle trains every valid graph at once, then the main training every graph that
+    passed, K x N agents in one lockstep: a graph's slots train bit for bit as they do alone
+    (:mod:`metapg_gp.genome.batch`), so each record's scores equal those of its own
+    :func:`evaluate`, and a graph that goes non-finite fails alone. CPU seconds are shared
+    out equally among the graphs each phase trained (``extra["cpu_s"]``; ``extra["batch"]``
+    says how many shared it). A batch whose training fails as a whole (past the sum of its
+    graphs' CPU limits, a simulator that diverged) is evaluated again graph by graph, so a
+    slow or diverging graph fails only itself. No checkpoints (batches are for the short
+    evaluations of a search's cheap rungs).
+
+    Args:
+        graphs: The K loss graphs (zoo names or JSON paths too).
+        fingerprints: Each graph's fingerprint digest when already computed.
+        env, seeds, budget, kappa, hurdle, device, reference_std, protocol, threads,
+            hyperparams, hurdle_env, task: As :func:`evaluate`.
+
+    Returns:
+        One record per graph, in order.
+    """
+    graphs = list(graphs)
+    digests = list(fingerprints) if fingerprints is not None else [None] * len(graphs)
+    alone = dict(kappa=kappa, hurdle=hurdle, device=device, reference_std=reference_std,
+                 protocol=protocol, threads=threads, hyperparams=hyperparams,
+                 hurdle_env=hurdle_env, task=task)
+    if len(graphs) < 2:
+        return [evaluate(g, env, seeds, budget, fingerprint=d, **alone)  # type: ignore[arg-type]
+                for g, d in zip(graphs, digests, strict=True)]
+    start = time.monotonic()
+    try:
+        seeds = _check_seeds(seeds)
+        kappa = _check_kappa(kappa)
+        plan = get_budget(budget)
+        spec = plan.spec(env, task=task, protocol=protocol)
+        hp = plan.hp(spec).with_(**dict(hyperparams or {}))
+    except MetaPGError:  # every graph gets evaluate's one-line record
+        return [evaluate(g, env, seeds, budget, fingerprint=d, **alone)  # type: ignore[arg-type]
+                for g, d in zip(graphs, digests, strict=True)]
+    base: dict[str, Any] = {"env": str(env), "budget": plan.name, "seeds": seeds,
+                            "kappa": kappa, "protocol": spec.protocol}
+    out: list[EvalResult | None] = [None] * len(graphs)
+    live: list[tuple[int, LossGraph, str, dict[str, Any]]] = []
+    for i, (g, digest) in enumerate(zip(graphs, digests, strict=True)):
+        try:
+            graph = get_loss(g)
+            if digest is None:
+                fp = graph_fingerprint(graph)
+                if not fp.valid:
+                    raise EvaluationError(fp.status, fp.reason or "invalid graph")
+                digest = fp.digest
+        except (EvaluationError, MetaPGError) as exc:
+            status = exc.status if isinstance(exc, EvaluationError) else Status.ERROR
+            out[i] = EvalResult.failure(status, str(exc), fingerprint=digest, **base)
+            continue
+        live.append((i, graph, str(digest), {"budget": plan.describe(spec),
+                                             "protocol": spec.protocol,
+                                             "hyperparams": hp.to_dict(), "algorithm": "graph",
+                                             "cpu_s": 0.0}))
+    limit = plan.cpu_limit_s(spec, len(seeds))
+    deadline = CPUDeadline(None if limit is None else limit * len(live))
+    try:
+        if hurdle and plan.hurdle is not None and live:
+            live = _hurdle_many(live, plan.hurdle, hurdle_env, device, deadline, threads, out,
+                                base)
+        if live:
+            cpu = time.process_time()
+            runs = train_lockstep([g for _, g, _, _ in live], spec, seeds, plan.episodes(spec),
+                                  hp, device, deadline, threads)
+            share = (time.process_time() - cpu) / len(live)
+            for (i, _, digest, extra), run in zip(live, runs, strict=True):
+                extra["cpu_s"] += share
+                extra["batch"] = len(live)
+                out[i] = _scored(run, spec, seeds, plan, kappa, reference_std, threads, digest,
+                                 extra, base, start)
+    except Exception:  # noqa: BLE001 - the CPU limit, a diverged simulator: one by one
+        for i, _, digest, _ in live:
+            if out[i] is None:
+                out[i] = evaluate(graphs[i], env, seeds, budget, fingerprint=digest,
+                                  **alone)  # type: ignore[arg-type]
+    return [r for r in out if r is not None]
+
+
+def _hurdle_many(live: list[tuple[int, LossGraph, str, dict[str, Any]]], hurdle: Any,
+                 env: str | None, device: str, deadline: CPUDeadline, threads: int | None,
+                 out: list[EvalResult | None], base: dict[str, Any]
+                 ) -> list[tuple[int, LossGraph, str, dict[str, Any]]]:
+    """The hurdle of every live graph, trained together; those that pass (the others' records
+    go into ``out``)."""
+    spec, hp = hurdle_spec(hurdle, env)
+    cpu = time.process_time()
+    runs = train_lockstep([g for _, g, _, _ in live], spec, hurdle.seeds,
+                          hurdle.train_episodes, hp, device, deadline, threads)
+    share = (time.process_time() - cpu) / len(live)
+    passed = []
+    for (i, graph, digest, extra), run in zip(live, runs, strict=True):
+        cpu = time.process_time()
+        extra["cpu_s"] += share
+        try:
+            f = hurdle_score(run, hurdle, spec)
+        except EvaluationError as exc:
+            extra["cpu_s"] += time.process_time() - cpu
+            out[i] = EvalResult.failure(exc.status, str(exc), fingerprint=digest,
+                                        extra={"cpu_s": extra["cpu_s"]}, **base)
+            continue
+        extra["cpu_s"] += time.process_time() - cpu
+        extra["hurdle_f_perf"] = f
+        if f < hurdle.threshold:
+            out[i] = EvalResult.failure(
+                Status.HURDLE_FAILED, f"hurdle {env or hurdle.env}: normalized return "
+                                      f"{f:.3f} < {hurdle.threshold}", fingerprint=digest,
+                extra={"hurdle_f_perf": f, "cpu_s": extra["cpu_s"]}, **base)
+        else:
+            passed.append((i, graph, digest, extra))
+    return passed
+
+
+def _scored(run: Any, spec: Any, seeds: list[int], plan: Budget, kappa: float,
+            reference_std: tuple[float, float] | None, threads: int | None, digest: str,
+            extra: dict[str, Any], base: dict[str, Any], start: float) -> EvalResult:
+    """The record of one trained graph of a batch (its failure when it went non-finite or
+    its evaluation diverged)."""
+    cpu = time.process_time()
+    try:
+        error = failed(run)
+        if error is not None:
+            raise error
+        with runtime.torch_threads(threads):
+            scores, per_seed, more = score(run, spec, seeds, plan, kappa, reference_std)
+        extra.update(more)
+        extra["cpu_s"] += time.process_time() - cpu
+        return EvalResult(fingerprint=digest, status=Status.OK, scores=scores, per_seed=per_seed,
+                          extra=extra, wall_time=time.monotonic() - start, **base)
+    except EvaluationError as exc:
+        extra["cpu_s"] += time.process_time() - cpu
+        kept = {k: extra[k] for k in ("hurdle_f_perf", "cpu_s", "batch") if k in extra}
+        return EvalResult.failure(exc.status, str(exc), fingerprint=digest, extra=kept,
+                                  wall_time=time.monotonic() - start, **base)
+    except Exception as exc:  # noqa: BLE001 - never raises (docs/design.md "Failure rules")
+        extra["cpu_s"] += time.process_time() - cpu
+        status = Status.SIMULATOR_DIVERGED if is_physics_error(exc) else Status.ERROR
+        return EvalResult.failure(status, f"{type(exc).__name__}: {exc}", fingerprint=digest,
+                                  extra={"cpu_s": extra["cpu_s"]},
+                                  wall_time=time.monotonic() - start, **base)

@@ -16,7 +16,7 @@ from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult
 from metapg_gp.search.keys import graph_hash, key_fingerprint
 from metapg_gp.search.store import RunStore
-from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_task
+from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_group, run_task
 
 
 @dataclass(frozen=True)
@@ -64,12 +64,18 @@ class CachedEvaluation:
         evaluate: The task function ``map`` runs (default:
             :func:`~metapg_gp.search.tasks.run_task`).
         cache_from: Run directories whose stores are read for hits.
+        group: Evaluations of one spec sent to a worker together, trained as one lockstep
+            (:func:`~metapg_gp.search.tasks.run_group`; 1: one by one). The records are
+            those of one by one, so the store and the counts do not depend on it.
     """
 
     def __init__(self, spec: EvalSpec, *, store: RunStore, map: Callable[..., Any],
                  evaluate: Callable[[EvalTask], EvalResult] = run_task,
-                 cache_from: Sequence[str] = ()) -> None:
+                 cache_from: Sequence[str] = (), group: int = 1) -> None:
+        if group < 1:
+            raise ValueError(f"group must be at least 1, got {group}")
         self.spec, self.store, self.map, self.evaluate = spec, store, map, evaluate
+        self.group = group
         self._cache_dirs = list(cache_from)
         self._caches: list[RunStore] | None = None
         self._generation: int | None = None
@@ -155,6 +161,20 @@ class CachedEvaluation:
                   "evaluated", pending.spec)
         return Outcome(pending.key, record, "evaluated")
 
+    def groups(self, pending: Sequence[Pending]) -> list[list[int]]:
+        """Positions of ``pending`` in groups of at most :attr:`group` of one spec, in order
+        (a spec change closes a group)."""
+        out: list[list[int]] = []
+        tail = None
+        for i, p in enumerate(pending):
+            spec_tail = p.spec.key("")
+            if out and spec_tail == tail and len(out[-1]) < self.group:
+                out[-1].append(i)
+            else:
+                out.append([i])
+            tail = spec_tail
+        return out
+
     def count(self, outcome: Outcome) -> None:
         """Note that ``outcome`` counted as an evaluation of the current generation."""
         if outcome.source == "evaluated":
@@ -205,7 +225,17 @@ class CachedEvaluation:
             pos, p = pending[i]
             known(pos, self.commit(p, record))
 
-        if pending:
+        if pending and self.group > 1 and self.evaluate is run_task:
+            groups = self.groups([p for _, p in pending])
+
+            def finished_group(j: int, records: list[EvalResult]) -> None:
+                for i, record in zip(groups[j], records, strict=True):
+                    finished(i, record)
+
+            self.map(run_group, [[pending[i][1].task for i in g] for g in groups],
+                     on_result=finished_group,
+                     on_error=lambda tasks, exc: [crashed(t, exc) for t in tasks])
+        elif pending:
             self.map(self.evaluate, [p.task for _, p in pending], on_result=finished,
                      on_error=crashed)
         for pos, src in dups:

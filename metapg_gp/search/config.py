@@ -73,6 +73,9 @@ class EvolutionConfig:
             :mod:`metapg_gp.genome.crossover`).
         fidelity: Name of a fidelity ladder (successive halving inside the ``async``
             schedule, :mod:`metapg_gp.search.ladder`); None: the paper's single hurdle.
+        group: Candidates of one rung trained together as one lockstep by a worker
+            (docs/design.md "Many candidates in one lockstep"; their records are those of
+            one by one). 1: one candidate per task.
     """
 
     env: str = "pendulum"
@@ -105,6 +108,7 @@ class EvolutionConfig:
     sample: int = 4
     crossover: float = 0.0
     fidelity: str | None = None
+    group: int = 1
 
     def __post_init__(self) -> None:
         def bad(msg: str) -> ConfigError:
@@ -138,6 +142,8 @@ class EvolutionConfig:
                       f"{', '.join(SCHEDULES)}")
         if self.remutate < 0:
             raise bad(f"remutate must be >= 0, got {self.remutate}")
+        if self.group < 1:
+            raise bad(f"group must be at least 1, got {self.group}")
         if self.mutation not in MUTATIONS:
             raise bad(f"unknown mutation {self.mutation!r}; expected one of: "
                       f"{', '.join(MUTATIONS)}")
@@ -251,7 +257,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 _INT_TUPLES = ("train_seeds", "validation_seeds", "test_seeds")
 _OPTIONAL_INT = ("generations", "max_evaluations")
 _OPTIONAL_STR = ("protocol", "preset", "hurdle_env", "fidelity")
-_INTS = ("population", "max_size", "seed", "threads", "remutate", "tournament", "sample")
+_INTS = ("population", "max_size", "seed", "threads", "remutate", "tournament", "sample",
+         "group")
 _STRS = ("env", "budget", "warm_start", "evaluator", "device", "schedule", "mutation",
          "selection")
 

@@ -146,7 +146,8 @@ class Evolution:
             crossover=(graph_crossover(self.Individual, self.rng, self._mutant)
                        if config.crossover else None), cxpb=config.crossover)
         self.evaluation = CachedEvaluation(config.eval_spec(), store=self.store,
-                                           map=self.backend.map, cache_from=config.cache_from)
+                                           map=self.backend.map, cache_from=config.cache_from,
+                                           group=config.group)
         self.stats = make_statistics(config.objectives)
         self.logbook = tools.Logbook()
         self.logbook.header = [*LOG_COUNTS, *self.stats.fields]

@@ -176,7 +176,8 @@ class LadderEvolution(AsyncEvolution):
     def _promotion(self) -> tuple[str, int] | None:
         """The next promotion (candidate, rung to evaluate it at), highest rung first, or
         None (ASHA's ``get_job``)."""
-        busy = {p.key for _, p in self._inflight.values()} | {o.key for _, _, o in self._ready}
+        busy = {p.key for job in self._inflight.values() for _, p in job} | {
+            o.key for _, _, o in self._ready}
         for k in range(self.rungs.top - 1, 0, -1):
             entries = self.records[k]
             n = top_count(len(entries), self.eta)

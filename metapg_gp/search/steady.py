@@ -11,6 +11,10 @@ and ``selection`` apply as in the generational loop: with ``distinct`` a finishe
 takes the place of a member with its fingerprint). Offspring the cache answers (or the
 consistency check rejects) join at once without a worker.
 
+With ``group`` > 1 a free worker gets up to that many new offspring at once, trained as one
+lockstep (:func:`~metapg_gp.search.tasks.run_group`; their records are those of one by one),
+all bred from the population as it stands; a promotion of the fidelity ladder goes alone.
+
 A "generation" of the logbook is every ``population`` finished offspring; the first one
 also holds the padded warm-start population, as the generational schedule's generation 0.
 At each generation boundary the population, the offspring in flight (in submission order),
@@ -36,7 +40,12 @@ from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import as_individual
 from metapg_gp.search.nsga import assign_rank_crowding
 from metapg_gp.search.store import Member
-from metapg_gp.search.tasks import EvalSpec, crashed
+from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_group
+
+
+def _crashed(item: EvalTask | list[EvalTask], exc: BaseException) -> Any:
+    """The stand-in record(s) of a task or group whose worker died."""
+    return [crashed(t, exc) for t in item] if isinstance(item, list) else crashed(item, exc)
 
 
 class AsyncEvolution(Evolution):
@@ -45,16 +54,22 @@ class AsyncEvolution(Evolution):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.completed = 0  # finished offspring, warm-start population excluded
-        self._inflight: dict[int, tuple[Any, Pending]] = {}
+        # ticket -> the offspring of one task, in order (a group holds several)
+        self._inflight: dict[int, list[tuple[Any, Pending]]] = {}
         self._ready: list[tuple[int, Any, Outcome]] = []  # known on resume, in ticket order
         self._order: list[int] = []  # in-flight tickets in submission order
         self._pool: Any = None
         self._to_resubmit: list[Member] = []
+        self._finishing: list[tuple[Any, Outcome]] = []  # a group's members yet to join
 
     # --------------------------------------------------------------------- template
     def _begin(self) -> None:
-        self._pool = self.backend.pool(self.evaluation.evaluate, on_error=crashed)
+        self._pool = self.backend.pool(self._run_job, on_error=_crashed)
         super()._begin()
+
+    def _run_job(self, item: EvalTask | list[EvalTask]) -> Any:
+        """One task's record, or a group's records (a list)."""
+        return run_group(item) if isinstance(item, list) else self.evaluation.evaluate(item)
 
     def step(self) -> None:
         """Fill the free workers, then take the next finished offspring (nothing is in
@@ -108,7 +123,7 @@ class AsyncEvolution(Evolution):
         with the config's ``crossover`` share the crossover of two tournament parents), with
         the run's own spec (None)."""
         self._known_digests = {key_fingerprint(ind.key) for ind in self.population} | {
-            key_fingerprint(p.key) for _, p in self._inflight.values()}
+            key_fingerprint(p.key) for job in self._inflight.values() for _, p in job}
         loop = self.loop
         if loop.cxpb and loop.rng.random() < loop.cxpb:  # same rule as NSGA2Loop.vary
             receiver, donor = loop.parents(self.population, 2)
@@ -133,27 +148,64 @@ class AsyncEvolution(Evolution):
 
     # --------------------------------------------------------------------- offspring
     def _fill(self) -> None:
-        """Give every free worker a job; cache answers and rejections join at once."""
+        """Give every free worker a job (up to ``group`` new offspring); cache answers and
+        rejections join at once."""
         while len(self._order) < self.workers and not self.done():
-            child, spec = self._next_job()
-            prepared = self.evaluation.prepare(child, generation=self.filling, spec=spec)
-            if isinstance(prepared, Pending):
+            job: list[tuple[Any, Pending]] = []
+            while len(job) < self.config.group and not self.done():
+                child, spec = self._next_job()
+                if spec is not None and job:
+                    break  # a promotion goes alone (it is offered again to the next worker)
+                prepared = self.evaluation.prepare(child, generation=self.filling, spec=spec)
+                if not isinstance(prepared, Pending):
+                    # the group so far goes first: it is in flight when this one joins (a
+                    # checkpoint then holds it), and no later offspring joins it
+                    self._submit(job)
+                    job = []
+                    self._complete(child, prepared)
+                    if len(self._order) >= self.workers:
+                        break
+                    continue
                 child.key = prepared.key
-                ticket = self._pool.submit(prepared.task)
-                self._inflight[ticket] = (child, prepared)
-                self._order.append(ticket)
-            else:
-                self._complete(child, prepared)
+                job.append((child, prepared))
+                if spec is not None or len(job) + self._flying() >= self._room():
+                    break
+            self._submit(job)
+
+    def _submit(self, job: list[tuple[Any, Pending]]) -> None:
+        """Send one job (a task, or a group of tasks) to a worker; nothing when empty."""
+        if job:
+            tasks = [p.task for _, p in job]
+            ticket = self._pool.submit(tasks[0] if len(tasks) == 1 else tasks)
+            self._inflight[ticket] = job
+            self._order.append(ticket)
+
+    def _flying(self) -> int:
+        """Offspring in flight."""
+        return sum(len(job) for job in self._inflight.values())
+
+    def _room(self) -> float:
+        """Trainings the evaluation budget still allows (inf: no such budget)."""
+        c = self.config
+        if c.max_evaluations is None:
+            return float("inf")
+        return c.max_evaluations - self.evaluations - self._counts.evals
 
     def _finish_next(self) -> None:
         if self._ready and self._ready[0][0] == self._order[0]:
             ticket, child, outcome = self._ready.pop(0)
-        else:
-            ticket, record = self._pool.next_done()
-            child, pending = self._inflight.pop(ticket)
-            outcome = self._commit(pending, record)
+            self._order.remove(ticket)
+            self._complete(child, outcome)
+            return
+        ticket, result = self._pool.next_done()
+        job = self._inflight.pop(ticket)
+        records = result if isinstance(result, list) else [result]
+        outcomes = [self._commit(p, r) for (_, p), r in zip(job, records, strict=True)]
         self._order.remove(ticket)
-        self._complete(child, outcome)
+        # a group's members join one by one; those still to join count as in flight
+        self._finishing = [(child, o) for (child, _), o in zip(job, outcomes, strict=True)]
+        while self._finishing:
+            self._complete(*self._finishing.pop(0))
 
     def _complete(self, child: Any, outcome: Outcome) -> None:
         """A finished offspring joins (:meth:`_join`); a generation ends every
@@ -166,7 +218,9 @@ class AsyncEvolution(Evolution):
         self.completed += 1
         if self.completed % self.config.population == 0:
             self.generation = self.completed // self.config.population - 1
-            self.offspring = [self._inflight[t][0] for t in self._order if t in self._inflight]
+            self.offspring = [c for c, _ in self._finishing]
+            self.offspring += [c for t in self._order if t in self._inflight
+                               for c, _ in self._inflight[t]]
             self.offspring += [c for _, c, _ in self._ready]
             self._end_generation()
 
@@ -196,7 +250,7 @@ class AsyncEvolution(Evolution):
             if isinstance(prepared, Pending):
                 child.key = prepared.key
                 ticket = self._pool.submit(prepared.task)
-                self._inflight[ticket] = (child, prepared)
+                self._inflight[ticket] = [(child, prepared)]
             else:
                 ticket = -(len(self._order) + 1)  # known already: no worker needed
                 self._ready.append((ticket, child, prepared))

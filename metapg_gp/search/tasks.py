@@ -17,7 +17,7 @@ import inspect
 import json
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
@@ -170,6 +170,45 @@ def run_task(task: EvalTask) -> EvalResult:
     record.extra.setdefault("cpu_s", time.process_time() - cpu)  # all threads of the worker
     record.extra["busy"] = [began, time.time()]
     return record
+
+
+BATCHED = {DEFAULT_EVALUATOR: "metapg_gp.scoring.evaluate:evaluate_many"}
+"""Evaluators that have a batched counterpart (K graphs in one call, each record equal to
+the evaluator's own; docs/design.md "Many candidates in one lockstep"); a group of tasks of
+another evaluator runs one task after the other."""
+
+
+def run_group(tasks: Sequence[EvalTask]) -> list[EvalResult]:
+    """Run tasks that differ only in their graph as one batched evaluation (the evaluator's
+    :data:`BATCHED` counterpart), or one by one when it has none; never raises. Each
+    record's ``cpu_s`` is its share of the group's (the batched evaluator's), and its
+    ``busy`` interval its share of the group's wall-clock interval.
+
+    Raises:
+        ValueError: tasks of different specs (a driver's error, not an evaluation's).
+    """
+    tasks = list(tasks)
+    if len({(t.env, t.seeds, t.budget, t.evaluator, json.dumps(t.options, sort_keys=True))
+            for t in tasks}) > 1:
+        raise ValueError("a group's tasks must share env, seeds, budget, evaluator and options")
+    many = BATCHED.get(_MOVED.get(tasks[0].evaluator, tasks[0].evaluator)) if tasks else None
+    if many is None or len(tasks) < 2:
+        return [run_task(t) for t in tasks]
+    began, start = time.time(), time.perf_counter()
+    try:
+        graphs = [LossGraph.from_json(t.graph_json) for t in tasks]
+        options = {k: v for k, v in tasks[0].options.items() if k != "checkpoint"}
+        batched: Callable[..., list[EvalResult]] = load_evaluator(many)  # type: ignore[assignment]
+        records = batched(graphs, tasks[0].env, list(tasks[0].seeds), tasks[0].budget,
+                          fingerprints=[t.fingerprint for t in tasks], **options)
+    except Exception:  # noqa: BLE001 - a group that cannot run: each task on its own
+        return [run_task(t) for t in tasks]
+    wall, end = time.perf_counter() - start, time.time()
+    step = (end - began) / len(tasks)
+    for i, record in enumerate(records):
+        record.wall_time = record.wall_time or wall
+        record.extra["busy"] = [began + i * step, began + (i + 1) * step]
+    return records
 
 
 def crashed(task: EvalTask, exc: BaseException) -> EvalResult:

@@ -199,6 +199,22 @@ class StackedNetworks:
     def target_critic(self, state: Tensor, action: Tensor) -> Tensor:
         return critic_forward(self.target_layers, state, action, self.n_critics)
 
+    def restrict(self, rows: slice | Tensor) -> StackedNetworks:
+        """The same networks on some of the agents (rows of the actor stack: a slice, whose
+        layers are views, or an index tensor, whose layers are gathered); gradients reach
+        the full stack (:class:`~metapg_gp.genome.batch.CompiledBatch`)."""
+        K = self.n_critics
+        if isinstance(rows, slice):
+            crows: slice | Tensor = slice(rows.start * K, rows.stop * K)
+        else:
+            crows = (rows[:, None] * K + torch.arange(K, device=rows.device)).flatten()
+
+        def pick(layers: Sequence[Tensor], r: slice | Tensor) -> list[Tensor]:
+            return [t[r] if isinstance(r, slice) else t.index_select(0, r) for t in layers]
+
+        return StackedNetworks(pick(self.actor, rows), pick(self.critic_layers, crows),
+                               pick(self.target_layers, crows), K, self.act_dim)
+
 
 def detached(layers: Sequence[Tensor]) -> list[Tensor]:
     """Aliases sharing storage (and so every in-place update) but recording no gradient."""
