@@ -8,16 +8,17 @@ of ``--threads``.
 Each context's record gives f_perf_adj, f_gen_adj and every seed's raw f_perf / f_gen. Printed:
 
 - one row per context;
-- per seed, the range of its f_perf and f_gen over the contexts it appears in: a seed's score
-  depends on its batch-mates (the lockstep trainer draws all seeds' minibatch indices and
-  noise from per-seed generators, but the seeds share batched matmuls whose kernels may
-  change with the batch's size) and on the thread count (a different split of the same
-  sums); RL training turns last-bit float differences into different trajectories;
+- per seed, the range of its f_perf and f_gen over the contexts it appears in. Over seed
+  sets at one thread count it is 0: a seed trains bit for bit the same whatever shares its
+  lockstep batch (docs/design.md "Many candidates in one lockstep"; before that fix, SAC's
+  seed 1 scored 0.950 alone and 0.813 in a batch of four, ``docs/results/spread``). Over
+  thread counts it need not be: a different split of the same sums rounds differently, and
+  RL training turns last-bit float differences into different trajectories;
 - per seed set, the range of f_perf_adj / f_gen_adj over thread counts.
 
 Repeating one context gives bitwise the same record (checked here with ``--repeat``); what is
-reproducible is therefore (seed set, budget, thread count, machine's kernels), not a seed on
-its own. A difference between two losses smaller than these ranges is noise.
+reproducible is therefore (seed, budget, thread count, machine's kernels). A difference
+between two losses smaller than these ranges is noise.
 
 Run: ``python benchmarks/bench_spread.py`` (8 quick evaluations, ~5 CPU-minutes) or
 ``python benchmarks/bench_spread.py --out docs/results/spread``.

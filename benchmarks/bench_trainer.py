@@ -379,7 +379,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 *_evaluation_spec(spec), ks=args.batched_k)]
         finally:
             torch.set_num_threads(prev)
-        print("", *trainer_batched.format_lines(rows, evals), sep="\n")
+        sizes = trainer_batched.union_sizes(args.batched_k)
+        print("", *trainer_batched.format_lines(rows, evals, sizes), sep="\n")
     print(f"\nre-run: {command('bench_trainer', args)}")
     return 0
 

@@ -61,9 +61,9 @@ def test_async_keeps_population_size_and_stores_every_record() -> None:
     assert evo.completed == 8 * 5 and result.generation == 4  # generations 0..4
     stored = {e.key for e in store.evaluations("train")}
     assert all(ind.key in stored for ind in result.population)
-    assert all(row["hypervolume"] >= 0 for row in result.logbook)
     hvs = [row["hypervolume"] for row in result.logbook]
-    assert hvs == sorted(hvs)  # the front only grows
+    assert hvs == sorted(hvs) and hvs[-1] > 0  # the front only grows, from a real front
+    assert hvs[-1] == pytest.approx(evo.front_hypervolume(), abs=1e-6)  # the logged is the front's
     assert result.front and all(evo.usable(ind) for ind in result.front)
 
 

@@ -149,8 +149,8 @@ def test_a_generational_run_in_groups_stores_the_records_of_one_by_one() -> None
     from metapg_gp.search.store import RunStore
 
     register_budget(tiny_budget("tiny-groups", episodes=2), overwrite=True)
-    cfg = dict(population=4, generations=1, budget="tiny-groups", hurdle=False, seed=5,
-               train_seeds=(0, 1))
+    cfg = dict(population=8, generations=1, budget="tiny-groups", hurdle=False, seed=5,
+               train_seeds=(0, 1), mutation="active")
     runs = {}
     for group in (1, 4):
         store = RunStore(":memory:")

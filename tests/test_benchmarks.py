@@ -192,24 +192,29 @@ def test_fidelity_reference_set_and_separation() -> None:
     assert r["cheaper"] == pytest.approx(1.0)
 
 
-def test_bench_spread_prints_every_context_and_the_ranges(tmp_path, monkeypatch) -> None:
-    import metapg_gp.scoring.evaluate as evaluate_module
-    from metapg_gp.scoring import surrogate
-    from metapg_gp.zoo import get_loss
+def test_bench_spread_prints_every_context_and_a_seed_is_the_same_in_every_seed_set(
+        tmp_path) -> None:
+    """Real training on a tiny budget: seed 0 alone, in 0,1 and in 1,0 scores bitwise the same
+    at one thread (the independence of batch-mates), which a nondeterministic or
+    batch-dependent trainer would break."""
+    from tiny import tiny_budget
 
-    # the stand-in evaluator: the benchmark's bookkeeping, not RL training
-    monkeypatch.setattr(evaluate_module, "evaluate", lambda graph, env, seeds, budget, **kw:
-                        surrogate.evaluate(get_loss(graph), env, seeds, "quick", **kw))
-    out = runner.invoke(app, ["bench", "spread", "--seed-sets", "0", "0,1", "--threads", "1",
-                              "2", "--full-threads-for", "0,1", "--out", str(tmp_path)])
+    from metapg_gp.scoring.budgets import register_budget
+
+    register_budget(tiny_budget("tiny-spread", episodes=2), overwrite=True)
+    out = runner.invoke(app, ["bench", "spread", "--budget", "tiny-spread",
+                              "--seed-sets", "0", "0,1", "1,0", "--threads", "1", "2",
+                              "--full-threads-for", "0,1", "--out", str(tmp_path)])
     assert out.exit_code == 0, out.output
-    assert re.search(r"^0,1\s+2\s+\d\.\d{4}\s+\d\.\d{4}\s+\d\.\d{4} \d\.\d{4}$", out.output,
-                     re.M), out.output
-    assert re.search(r"seed 0: f_perf \[\d\.\d{4}, \d\.\d{4}\] range \d\.\d{4}", out.output)
+    assert re.search(r"^0,1\s+2\s+-?\d\.\d{4}\s+-?\d\.\d{4}\s+\d\.\d{4} \d\.\d{4}$",
+                     out.output, re.M), out.output
+    res = json.loads((tmp_path / "spread.json").read_text())
+    one = [c for c in res["contexts"] if c["threads"] == 1]
+    seed0 = {c["f_perf"][c["seeds"].index(0)] for c in one}
+    assert len(seed0) == 1, one  # bitwise one value over the three seed sets
     assert "seed set 0,1 over threads 1, 2" in out.output
     assert "bitwise the same record" in out.output
-    assert (tmp_path / "spread.json").exists() and "command: python benchmarks/bench_spread.py" \
-        in (tmp_path / "spread.txt").read_text()
+    assert "command: python benchmarks/bench_spread.py" in (tmp_path / "spread.txt").read_text()
 
 
 def test_learning_margin_prints_each_trainers_returns_and_command(capsys) -> None:

@@ -79,8 +79,9 @@ def test_timeout_and_hurdle_failures() -> None:
                                                    hyperparams=TINY.hyperparams))
     r = evaluate("sac", "pendulum", [0], hard)
     assert r.status is Status.HURDLE_FAILED and "hurdle" in r.error
-    # only the hurdle's return is kept (the population plot places rejections by it)
-    assert set(r.extra) == {"hurdle_f_perf"} and 0.0 <= r.extra["hurdle_f_perf"] < 1.01
+    # only the hurdle's return is kept (the population plot places rejections by it), and
+    # the stamp every record carries
+    assert set(r.extra) == {"hurdle_f_perf", "stamp"} and 0.0 <= r.extra["hurdle_f_perf"] < 1.01
     assert f"{r.extra['hurdle_f_perf']:.3f}" in r.error
 
 

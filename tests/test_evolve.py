@@ -31,6 +31,7 @@ from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import NSGA2Loop
 from metapg_gp.search.nsga import (
     WORST_MINIMIZED,
+    assign_rank_crowding,
     binary_tournament,
     deap_classes,
     objective_values,
@@ -64,7 +65,10 @@ def log_rows(logbook: list[dict]) -> list[dict]:
 # ---------------------------------------------------------------------------- NSGA-II wiring
 def test_zdt1_hypervolume_with_our_selection() -> None:
     """The loop the evolution runs (rank/crowding tournament + selNSGA2) on DEAP's ZDT1 test,
-    with DEAP's SBX crossover and polynomial mutation as its variation."""
+    with DEAP's SBX crossover and polynomial mutation as its variation, reaches the front;
+    with random environmental selection in place of selNSGA2 it does not. (Parent selection
+    barely matters on ZDT1, random parents score the same, so the tournament's direction is
+    tested in test_operators.py.)"""
     if not hasattr(creator, "ZDT1Fitness_metapg"):
         creator.create("ZDT1Fitness_metapg", base.Fitness, weights=(-1.0, -1.0))
         creator.create("ZDT1Individual_metapg", list, fitness=creator.ZDT1Fitness_metapg)
@@ -87,11 +91,21 @@ def test_zdt1_hypervolume_with_our_selection() -> None:
         for ind in individuals:
             ind.fitness.values = benchmarks.zdt1(ind)
 
-    loop = Loop(mu=mu, evaluate=evaluate, mutate=ind_cls, rng=rng)
-    pop = [ind_cls(rng.uniform(lo, up) for _ in range(ndim)) for _ in range(mu)]
-    result = loop.run(pop, generations=ngen)
-    final = rank_and_select(result.population + result.offspring, mu)
-    assert hypervolume(final, [11.0, 11.0]) > 116
+    def run(select: Any) -> float:
+        random.seed(64)
+        loop = Loop(mu=mu, evaluate=evaluate, mutate=ind_cls, rng=rng, select=select)
+        pop = [ind_cls(rng.uniform(lo, up) for _ in range(ndim)) for _ in range(mu)]
+        result = loop.run(pop, generations=ngen)
+        return hypervolume(rank_and_select(result.population + result.offspring, mu),
+                           [11.0, 11.0])
+
+    def random_selection(pool: Sequence, k: int) -> list:
+        chosen = rng.sample(list(pool), k)
+        assign_rank_crowding(chosen)  # the tournament reads them
+        return chosen
+
+    ours, chance = run(rank_and_select), run(random_selection)
+    assert ours > 119.5 and chance < 117 and ours - chance > 3, (ours, chance)
 
 
 @st.composite

@@ -24,9 +24,13 @@ def test_real_quick_evolution_then_show_plot_validate(tmp_path: Path,
     assert r.exit_code == 0, r.output
     data = json.loads((d / "pareto.json").read_text())
     assert data["members"], "the front is empty"
-    sac = [m for m in data["members"] if m["fingerprint"].startswith("65aedd1d14")]
-    scores = (sac or data["members"])[0]["meta_train"]["scores"]
-    assert scores["f_perf_adj"] > 0.6  # trained SAC, well above a random policy's 0.40
+    from metapg_gp.search.store import RunStore
+
+    with RunStore.open(d, readonly=True) as store:  # the warm start: trained first, always
+        sac = [e.record for e in store.evaluations("train")
+               if e.key.startswith("65aedd1d14") and e.source == "evaluated"]
+    assert len(sac) == 1, "the warm start's record (fingerprint 65aedd1d14) is missing"
+    assert sac[0].scores["f_perf_adj"] > 0.6  # trained SAC, well above a random policy's 0.40
     show = runner.invoke(app, ["show", str(d)])
     assert show.exit_code == 0 and "L_π = E[" in show.stdout and "warm start" in show.stdout
     assert runner.invoke(app, ["plot", str(d)]).exit_code == 0

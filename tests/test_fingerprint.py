@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,6 +23,8 @@ def _sac_with(policy: str = "plain", gamma_first: bool = True) -> LossGraph:
         pol = b.op("add2", pol, b.op("mul2", b.op("sub", b.r, b.r), t.qsa))
     elif policy == "doubled":
         pol = b.op("scale_2", pol)
+    elif policy == "near_miss":  # pol * 1.001: a 0.1 % larger gradient
+        pol = b.op("add2", pol, b.op("scale_0p01", b.op("scale_0p1", pol)))
     elif policy == "no_signal":
         pol = b.op("mul2", b.r, b.gamma)
     elif policy == "overflow":
@@ -34,6 +37,10 @@ def _sac_with(policy: str = "plain", gamma_first: bool = True) -> LossGraph:
     v = b.op("sub", t.minq("target_critic", b.s_next, t.an), t.lpn)
     gv = b.op("mul2", b.gamma, v) if gamma_first else b.op("mul2", v, b.gamma)
     y = b.op("add2", b.r, gv)
+    if policy == "reassociated":  # y = (r + γ min Q') - γ log π': equal up to rounding
+        y = b.op("sub", b.op("add2", b.r, b.op("mul2", b.gamma,
+                                               t.minq("target_critic", b.s_next, t.an))),
+                 b.op("mul2", b.gamma, t.lpn))
     return b.build(pol, b.op("sqdiff", y, t.qsa))
 
 
@@ -69,8 +76,41 @@ def test_invalid_graphs_are_flagged_with_a_reason() -> None:
     assert not fp.valid and "critic" in fp.reason
 
 
-def test_fingerprint_is_deterministic_across_calls() -> None:
-    assert fingerprint(ZOO["walker_gen"]()) == fingerprint(ZOO["walker_gen"]())
+SAC_DIGEST = "65aedd1d14"
+"""The warm start's fingerprint (a prefix): run stores key their cache on it."""
+
+
+def test_the_warm_starts_digest_is_pinned_in_fresh_processes() -> None:
+    """Two fresh processes (nothing cached, the global RNG untouched or not) hash SAC to the
+    pinned digest: the fixture's networks are drawn from their own seeded generator."""
+    import subprocess
+    import sys
+
+    probe = ("import torch, sys; torch.manual_seed(int(sys.argv[1])); "
+             "from metapg_gp.genome.fingerprint import fingerprint; "
+             "from metapg_gp.zoo import sac; print(fingerprint(sac()).digest)")
+    out = {subprocess.run([sys.executable, "-c", probe, str(seed)], capture_output=True,
+                          text=True, timeout=300, check=True).stdout.strip()
+           for seed in (0, 1)}
+    assert len(out) == 1 and out.pop().startswith(SAC_DIGEST)
+    assert fingerprint(sac()).digest.startswith(SAC_DIGEST)
+
+
+def test_rounding_absorbs_reassociation_and_keeps_a_near_miss() -> None:
+    """The critic target written with γ distributed, (r + γ min Q') - γ log π', has critic
+    gradients that differ from SAC's in the last bits (so the rounding is exercised) and
+    shares its fingerprint; a policy gradient 0.1 % larger, which ~6 significant digits
+    resolve, does not."""
+    from metapg_gp.genome.fingerprint import gradients
+
+    pol, cri = gradients(sac())
+    _, cri_r = gradients(_sac_with(policy="reassociated"))
+    assert not (cri == cri_r).all() and np.allclose(cri, cri_r, rtol=1e-9, atol=1e-15)
+    base = fingerprint(sac()).digest
+    assert fingerprint(_sac_with(policy="reassociated")).digest == base
+    pol_n, _ = gradients(_sac_with(policy="near_miss"))
+    assert np.allclose(pol_n, 1.001 * pol, rtol=1e-9)
+    assert fingerprint(_sac_with(policy="near_miss")).digest != base
 
 
 def test_target_critic_values_are_constants() -> None:

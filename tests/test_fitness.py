@@ -39,3 +39,12 @@ def test_summarize_names_every_score() -> None:
     assert s == pytest.approx({"f_perf": 0.7, "f_gen": 0.4, "f_perf_std": 0.1, "f_gen_std": 0.0,
                                "f_perf_adj": 0.6, "f_gen_adj": 0.4, "instability_perf": 1.0,
                                "instability_gen": 0.0})
+
+
+@pytest.mark.parametrize("kappa", [0.0, 0.5, 2.0])
+def test_summarize_applies_kappa_to_both_adjusted_scores(kappa: float) -> None:
+    perf, gen = [0.2, 0.4, 0.9], [0.1, 0.3, 0.2]
+    out = fitness.summarize(perf, gen, kappa=kappa)
+    assert out["f_perf_adj"] == pytest.approx(0.5 - kappa * np.std(perf))
+    assert out["f_gen_adj"] == pytest.approx(0.2 - kappa * np.std(gen))
+    assert out["f_perf_std"] == pytest.approx(np.std(perf))  # ddof 0, the paper's

@@ -36,7 +36,7 @@ from metapg_gp.search.es import OnePlusLambda
 from metapg_gp.search.evolve import Evolution
 from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import distinct_pool
-from metapg_gp.search.nsga import binary_tournament, deap_classes, tournament
+from metapg_gp.search.nsga import deap_classes, tournament
 from metapg_gp.search.schedule import AsyncEvolution
 from metapg_gp.zoo import get_loss
 
@@ -167,12 +167,22 @@ def _ranked(rank: int, crowd: float) -> Any:
     return SimpleNamespace(fitness=SimpleNamespace(rank=rank, crowding_dist=crowd))
 
 
-def test_tournament_of_two_is_the_binary_tournament_draw_for_draw() -> None:
+@pytest.mark.parametrize("size", [2, 3])
+def test_a_tournament_prefers_the_lower_rank_then_the_larger_crowding_distance(
+        size: int) -> None:
+    """The crowded comparison (Deb et al. 2002): rank decides; at equal rank the larger
+    crowding distance (the less crowded) wins; at equal both, either, by a coin."""
+    front, second = _ranked(0, 0.1), _ranked(1, 9.0)
+    assert {id(x) for x in tournament([second, front], 40, random.Random(1), size=size)} \
+        == {id(front)}
+    lonely, crowded = _ranked(0, 3.0), _ranked(0, 0.2)
+    assert {id(x) for x in tournament([crowded, lonely], 40, random.Random(2), size=size)} \
+        == {id(lonely)}
+    a, b = _ranked(0, 1.0), _ranked(0, 1.0)
+    assert {id(x) for x in tournament([a, b], 40, random.Random(3), size=size)} \
+        == {id(a), id(b)}
+    # a tournament of the whole population always takes the best (rank 0, least crowded)
     pop = [_ranked(r, c) for r, c in [(0, 1.0), (1, 2.0), (0, 0.5), (2, 9.0), (1, 1.0)]]
-    a = binary_tournament(pop, 50, random.Random(4))
-    b = tournament(pop, 50, random.Random(4), size=2)
-    assert [id(x) for x in a] == [id(x) for x in b]
-    # a tournament of the whole population always takes the best (rank 0, most crowded)
     assert {id(x) for x in tournament(pop, 20, random.Random(0), size=5)} == {id(pop[0])}
 
 
@@ -212,10 +222,11 @@ def test_distinct_selection_keeps_one_individual_per_fingerprint(schedule: str) 
         _config(selection="distinct", mutation="active", schedule=schedule))
     result = evo.run()
     prints = [key_fingerprint(ind.key) for ind in result.population]
+    assert len(prints) == 8 and len(set(prints)) == len(prints)  # one per fingerprint
     paper = (Evolution if schedule == "generational" else AsyncEvolution)(
         _config(schedule=schedule)).run()
     paper_prints = [key_fingerprint(ind.key) for ind in paper.population]
-    assert len(set(prints)) > len(set(paper_prints))
+    assert len(set(paper_prints)) < len(paper_prints)  # the paper's keeps copies
 
 
 def test_the_operators_are_config_settings_with_one_line_errors() -> None:

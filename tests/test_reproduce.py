@@ -237,7 +237,8 @@ def test_table_from_cells_file_trains_nothing(tmp_path: Path) -> None:
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
 
-@pytest.mark.parametrize("cells", sorted(RESULTS.glob("*/*-cells.json")), ids=lambda p: p.name)
+@pytest.mark.parametrize("cells", sorted(RESULTS.rglob("*-cells.json")),
+                         ids=lambda p: str(p.relative_to(RESULTS)))
 def test_committed_tables_are_their_cells_and_verdicts_follow_the_paired_interval(
         cells: Path) -> None:
     table = cells.with_name(cells.name.replace("-cells.json", "-scores.csv"))

@@ -65,7 +65,7 @@ def test_corrupt_page_is_one_line(small_run: Path) -> None:
     for command in ("show", "resume", "validate"):
         extra = ["--backend", "serial"] if command != "show" else []
         r = runner.invoke(app, [command, str(small_run), *extra])
-        assert r.exit_code == 2 and r.exception is None or isinstance(r.exception, SystemExit)
+        assert r.exit_code == 2 and (r.exception is None or isinstance(r.exception, SystemExit))
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
 
@@ -75,6 +75,22 @@ def test_readonly_store_reads_and_refuses_writes(small_run: Path) -> None:
         assert store.config["population"] == 4 and store.count_evaluations() > 0
         with pytest.raises(StoreError, match="cannot write"):
             store.set_meta("x", 1)
+
+
+def test_a_run_directory_it_may_not_write_is_read_and_refused(
+        small_run: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """As the permission test below, but through what the store asks the OS (``os.access``),
+    so that it runs as root too (root may write read-only files)."""
+    real = os.access
+
+    def access(path: object, mode: int, *args: object, **kw: object) -> bool:
+        if mode & os.W_OK and str(path).startswith(str(small_run)):
+            return False
+        return real(path, mode, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "access", access)
+    assert runner.invoke(app, ["show", str(small_run)]).exit_code == 0
+    one_line_error(runner.invoke(app, ["resume", str(small_run)]), "read-only")
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes to read-only files anyway")

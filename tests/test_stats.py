@@ -90,3 +90,29 @@ def test_aggregates_equal_rliables() -> None:
         assert stats.iqm(x) == pytest.approx(metrics.aggregate_iqm(x[:, None]))
         assert stats.probability_of_improvement(x, y) == pytest.approx(
             metrics.probability_of_improvement(x[:, None], y[:, None]))
+
+
+def test_the_interval_ends_of_a_hand_computed_example() -> None:
+    """x = (1, 2, 3, 6): mean 3, sample std sqrt(14/3) (ddof 1), t_3 = 3.182446...; half
+    width t * s / sqrt(4)."""
+    import math
+
+    iv = stats.mean_interval([1.0, 2.0, 3.0, 6.0])
+    half = 3.182446305284263 * math.sqrt(14 / 3) / 2
+    assert iv.value == 3.0 and iv.n == 4
+    assert iv.low == pytest.approx(3.0 - half, abs=1e-12)
+    assert iv.high == pytest.approx(3.0 + half, abs=1e-12)
+    d = stats.paired_difference([2.0, 3.0, 5.0], [1.0, 1.0, 1.0])  # differences 1, 2, 4
+    half = 4.302652729911275 * math.sqrt(7 / 3) / math.sqrt(3)
+    assert (d.value, d.low, d.high) == pytest.approx((7 / 3, 7 / 3 - half, 7 / 3 + half))
+
+
+def test_a_zero_difference_is_unresolved_never_held() -> None:
+    same = stats.paired_difference([0.5, 0.6, 0.7], [0.5, 0.6, 0.7])
+    assert (same.low, same.high) == (0.0, 0.0)
+    assert stats.verdict(same) == "unresolved at n = 3"
+    touching = stats.Interval(0.1, 0.0, 0.2, 3)  # an interval that only touches 0
+    assert stats.verdict(touching) == "unresolved at n = 3"
+    assert stats.verdict(stats.Interval(-0.1, -0.2, 0.0, 3)) == "unresolved at n = 3"
+    assert stats.verdict(stats.Interval(0.1, 1e-9, 0.2, 3)) == "holds"
+    assert stats.verdict(stats.Interval(-0.1, -0.2, -1e-9, 3)) == "reversed"

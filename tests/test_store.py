@@ -185,7 +185,7 @@ def test_packed_columns_plain_stores_and_upgrade(tmp_path) -> None:
             list(new.evaluations())
     with RunStore.open(tmp_path / "new") as new:
         new.set_meta("format", "metapg-run/9")
-    with pytest.raises(StoreError, match="unsupported run store format"):
+    with pytest.raises(StoreError, match="written by a newer metapg-gp"):
         RunStore.open(tmp_path / "new")
 
 

@@ -7,7 +7,9 @@ in one lockstep against the one-candidate lockstep, and what it saves a real eva
   each K and hidden size, gradient updates only on pre-filled Pendulum replay buffers, in
   interleaved rounds (each configuration keeps its best); the ratio to K = 1 (the
   one-candidate lockstep, S agents); the share of the one-thread bmm peak that the update's
-  FLOPs reach (``bench_trainer.peak_gflops``).
+  FLOPs reach (``bench_trainer.peak_gflops``). Beside them, the largest K as K copies of one
+  graph (every node shared: the upper bound of what batching candidates can give), and how
+  many distinct nodes and network calls the K mutants make in each pass.
 - ``evaluations``: the CPU-s per candidate of real evaluations (hurdle first, then the run's
   training and scoring, ``evaluate_many`` in groups of K, K = 1 being ``evaluate`` one by one)
   on the same candidates, with every group's records checked against K = 1's: the same
@@ -39,33 +41,52 @@ def rates(ks: Sequence[int], seeds: int, hiddens: Sequence[int], batch_size: int
     from metapg_gp.train.lockstep import LockstepTrainer
 
     pool = candidate_graphs(max(ks))
+    configs: dict[str, tuple[int, list[Any]]] = {str(k): (k, pool[:k]) for k in ks}
+    configs["shared"] = (max(ks), [pool[0]] * max(ks))  # one graph K times: every node shared
     out = []
     for hidden in hiddens:
         hp = SACHyperparams(batch_size=batch_size, hidden=(hidden, hidden),
                             learning_starts=fill)
         trainers = {}
-        for k in ks:
-            t = LockstepTrainer(pool[:k], lambda s: gym.make("Pendulum-v1"),
+        for name, (_, graphs) in configs.items():
+            t = LockstepTrainer(graphs, lambda s: gym.make("Pendulum-v1"),
                                 list(range(seeds)), hp, buffer_capacity=fill + 1)
             t.train(fill)  # uniform random actions: fills the buffers, no updates yet
             t.update(max(1, updates // 10))  # warm-up
-            trainers[k] = t
+            trainers[name] = t
         n = max(1, updates * 2 // max(ks)) if hidden > 128 else updates
-        best = dict.fromkeys(ks, 0.0)
+        best = dict.fromkeys(configs, 0.0)
         for _ in range(rounds):
-            for k, t in trainers.items():
+            for name, t in trainers.items():
                 start = time.perf_counter()
                 t.update(n)
-                best[k] = max(best[k], k * seeds * n / (time.perf_counter() - start))
+                rate = configs[name][0] * seeds * n / (time.perf_counter() - start)
+                best[name] = max(best[name], rate)
         peak = max(peak_gflops(hidden, batch_size).values())
         flops = sac_update_flops(3, 1, hidden, batch_size)
-        for k in ks:
-            out.append({"k": k, "seeds": seeds, "hidden": hidden, "batch_size": batch_size,
-                        "agent_updates_per_s": best[k], "over_k1": best[k] / best[ks[0]],
-                        "fraction_of_peak": best[k] * flops / 1e9 / peak,
+        for name, (k, _) in configs.items():
+            out.append({"k": k, "shared": name == "shared", "seeds": seeds, "hidden": hidden,
+                        "batch_size": batch_size, "agent_updates_per_s": best[name],
+                        "over_k1": best[name] / best[str(ks[0])],
+                        "fraction_of_peak": best[name] * flops / 1e9 / peak,
                         "peak_gflops": peak})
         for t in trainers.values():
             t.close()
+    return out
+
+
+def union_sizes(ks: Sequence[int]) -> list[dict[str, Any]]:
+    """Distinct nodes and network calls of the first K mutants, per pass."""
+    from metapg_gp.genome.batch import compile_batch
+
+    pool = candidate_graphs(max(ks))
+    out = []
+    for k in ks:
+        batch = compile_batch(pool[:k], 1)
+        for output in ("critic_loss", "policy_loss"):
+            order = batch._passes[output][0]
+            calls = sum(batch._nodes[u].name in ("q", "dist") for u in order)
+            out.append({"k": k, "pass": output, "nodes": len(order), "network_calls": calls})
     return out
 
 
@@ -100,13 +121,16 @@ def evaluations(env: str, budget: str, candidates: int, *, ks: Sequence[int],
     return out
 
 
-def format_lines(rate_rows: Sequence[dict[str, Any]],
-                 eval_rows: Sequence[dict[str, Any]]) -> list[str]:
+def format_lines(rate_rows: Sequence[dict[str, Any]], eval_rows: Sequence[dict[str, Any]],
+                 sizes: Sequence[dict[str, Any]] = ()) -> list[str]:
     """One line per configuration, in the issue's script-readable form."""
-    lines = [f"batched K={r['k']} S={r['seeds']} hidden={r['hidden']}: "
+    lines = [f"batched K={r['k']} S={r['seeds']} hidden={r['hidden']}"
+             f"{' (one graph K times)' if r.get('shared') else ''}: "
              f"{r['agent_updates_per_s']:.0f} agent-updates/s, {r['over_k1']:.2f}x "
              f"one-candidate lockstep, {100 * r['fraction_of_peak']:.0f}% of peak"
              for r in rate_rows]
+    lines += [f"union K={r['k']} {r['pass']}: {r['nodes']} distinct nodes, "
+              f"{r['network_calls']} network calls" for r in sizes]
     lines += [f"evaluation {r['env']} budget={r['budget']} K={r['k']}: "
               f"{r['cpu_s_per_candidate']:.1f} CPU-s per candidate, {r['over_k1']:.2f}x K=1; "
               f"{r['candidates']} candidates, {r['passed_hurdle']} past the hurdle, "
@@ -122,4 +146,5 @@ def with_threads(threads: int) -> Any:
     return prev
 
 
-__all__ = ["candidate_graphs", "evaluations", "format_lines", "rates", "with_threads"]
+__all__ = ["candidate_graphs", "evaluations", "format_lines", "rates", "union_sizes",
+           "with_threads"]

@@ -24,6 +24,8 @@ BENCHMARKS: tuple[tuple[str, str, str], ...] = (
      "One paper-budget Pendulum evaluation, lockstep vs SB3 (args go to the script)."),
     ("proxy", "bench_proxy",
      "Spearman correlation of quick- and paper-budget scores (args go to the script)."),
+    ("hurdle", "bench_hurdle",
+     "Does the warm start pass a budget's hurdle on every seed (args go to the script)."),
     ("fidelity", "bench_fidelity",
      "Which cheap rung stands in for an env's paper budget (args go to the script)."),
     ("search", "bench_search",

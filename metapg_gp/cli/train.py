@@ -22,6 +22,9 @@ def train_cmd(
     hurdle: bool = typer.Option(False, "--hurdle/--no-hurdle", help="Run the hurdle first."),
     threads: int = typer.Option(1, "--threads", help=THREADS_HELP),
     plot: str | None = typer.Option(None, "--plot", help="Write the perturbation plot here."),
+    as_json: bool = typer.Option(False, "--json",
+                                 help="Print the evaluation record as JSON (its stamp: "
+                                      "version, commit, numerics fingerprint) instead."),
 ) -> None:
     """Train one loss on several seeds and print its scores (paper Eq. 1-3)."""
     from metapg_gp.scoring.budgets import get_budget
@@ -36,9 +39,17 @@ def train_cmd(
     spec = plan.spec(env, protocol=protocol)
     graph = get_loss(loss) if algorithm == "graph" else loss
     what = loss if algorithm == "graph" else algorithm
-    typer.echo(f"{what} on {env}, {seeds} seeds, engine {engine}; {plan.describe(spec)}")
+    if not as_json:
+        typer.echo(f"{what} on {env}, {seeds} seeds, engine {engine}; {plan.describe(spec)}")
     result = evaluate(graph, env, range(seeds), plan, kappa=kappa, hurdle=hurdle, engine=engine,
                       protocol=spec.protocol, threads=threads, algorithm=algorithm)
+    if as_json:
+        import json
+
+        typer.echo(json.dumps(result.to_dict()))
+        if result.status.failed:
+            raise typer.Exit(1)
+        return
     if result.status.failed:
         typer.echo(f"status {result.status.value}: {(result.error or '').splitlines()[0]}",
                    err=True)

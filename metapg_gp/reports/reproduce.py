@@ -38,6 +38,7 @@ from metapg_gp.search.cells import (
     default_rows,
 )
 from metapg_gp.status import Status
+from metapg_gp.train.numerics import numerics_of
 
 METRICS = ("f_perf", "f_perf_adj", "f_gen", "f_gen_adj")
 SCORES = ("f_perf", "f_gen")
@@ -119,8 +120,11 @@ def cells(rows: Sequence[Row], outcomes: Sequence[Outcome | EvalResult], env: st
 
 def compare(cell: Cell, reference: Cell | None) -> dict[str, Comparison]:
     """Each score of ``cell`` against ``reference`` paired by seed; empty when either failed,
-    ``cell`` is the reference, or the two were not trained on the same seeds."""
+    ``cell`` is the reference, the two were not trained on the same seeds, or by different
+    numerics (:func:`~metapg_gp.train.numerics.numerics_of`: never paired)."""
     if reference is None or cell is reference or cell.record.seeds != reference.record.seeds:
+        return {}
+    if numerics_of(cell.record.extra) != numerics_of(reference.record.extra):
         return {}
     out = {}
     for m in SCORES:
@@ -168,6 +172,13 @@ def direction(cell: Cell, reference: Cell | None, name: str = "SAC") -> tuple[st
     return claim, stats.verdict(comp.diff if paper_up else comp.diff.negated())
 
 
+def measured_with(record: EvalResult) -> str:
+    """``numerics@commit`` of a record's stamp (``unknown`` before stamps)."""
+    stamp = record.extra.get("stamp")
+    commit = stamp.get("commit") if isinstance(stamp, dict) else None
+    return numerics_of(record.extra) + (f"@{commit}" if commit else "")
+
+
 def _fmt(x: float | None) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.3f}"
 
@@ -202,6 +213,7 @@ def table_rows(table: Sequence[Cell]) -> list[dict[str, str]]:
                 if m in comp else "—"
             line[f"P({m} > SAC)"] = _fmt(comp[m].p_improvement) if m in comp else "—"
         line["paper's direction"], line["verdict"] = direction(c, ref)
+        line["numerics"] = measured_with(c.record)
         out.append(line)
     return out
 
@@ -215,10 +227,14 @@ def table_notes(seeds: Sequence[int], kappa: float) -> list[str]:
             f"fitness's); *_adj ours: mean - kappa * std with kappa = {kappa:g}, a point value "
             f"at n = {n}; IQM: rliable's interquartile mean over seeds",
             "paired: every row is trained on the same seeds as warm-start SAC (row sac), i.e. "
-            "the same env seeds (initial states, evaluation episodes) and the same "
-            "network-initialization streams; Δ vs SAC is the mean of the per-seed differences "
-            "(row - SAC) [95 % t-interval]; P(> SAC): rliable's probability of improvement "
-            "(all pairs of seeds, ties 1/2)",
+            "the same env seeds (initial states, evaluation episodes); rows of the same engine "
+            "(the lockstep trainer) also share the network-initialization and training "
+            "streams, a row of another engine (SB3's SAC or PPO) shares the env seeds only; "
+            "Δ vs SAC is the mean of the per-seed differences (row - SAC) [95 % t-interval]; "
+            "P(> SAC): rliable's probability of improvement (all pairs of seeds, ties 1/2)",
+            "numerics: the numerics fingerprint and commit each row was trained with "
+            "(metapg_gp.train.numerics; 'unknown' for records written before stamps); rows of "
+            "different numerics are never paired (their Δ is '—')",
             "verdict: from the paired interval only (never the point estimates): holds when it "
             "excludes 0 on the side of the paper's direction, reversed when it excludes 0 on "
             "the other side, else unresolved at n = N"]

@@ -19,6 +19,7 @@ from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.ladder import RUNG_LABEL as RUNG
 from metapg_gp.search.results import RunView
 from metapg_gp.search.store import RunStore
+from metapg_gp.train.numerics import numerics_of
 
 
 def _fmt(x: Any) -> str:
@@ -151,6 +152,8 @@ def _paired_cells(rec: EvalResult | None, ref: EvalResult, names: Sequence[str])
         m = n.removesuffix("_adj")
         if rec is None or rec.status.failed:
             cells.append("failed" if rec is not None else "-")
+        elif numerics_of(rec.extra) != numerics_of(ref.extra):
+            cells.append("not paired (numerics differ)")
         elif m in rec.per_seed and m in ref.per_seed and rec.seeds == ref.seeds:
             d = stats.paired_difference(rec.per_seed[m], ref.per_seed[m])
             cells.append(f"{stats.format_interval(d, signed=True)} {stats.verdict(d)}")

@@ -205,11 +205,14 @@ class Budget:
 _QUICK_HP = {"hidden": (64, 64), "learning_starts": 1000}
 
 # Calibration (SAC graph, 1 torch thread, this 2-core machine): the quick Pendulum budget
-# trains 2 seeds in ~23 s to f_perf ~0.86 (the paper's warm start: 0.879); the quick hurdle
-# (40 episodes) passes SAC at ~0.78, while 30 episodes are not yet enough (~0.25-0.32). A
-# zero or uniformly random policy scores 0.40 on Pendulum's 200-step episodes, so the
-# threshold 0.5 asks for learning. The paper hurdle trains the paper Pendulum budget (100
-# episodes) on one seed.
+# trains 2 seeds in ~23 s to f_perf ~0.86 (the paper's warm start: 0.879). The quick hurdle
+# trains 60 episodes: `metapg bench hurdle` (docs/results/hurdle) puts SAC's hurdle score at
+# 0.62-0.92 on eight hurdle seeds at 60 episodes, but 0.46-0.96 at 40 (two seeds below 0.5)
+# and 0.45-0.92 at 50; the earlier 40 episodes passed SAC at ~0.78 on the hurdle seed with the
+# numerics before 2026-12-25, and at 0.46 after (one seed's learning on Pendulum turns on
+# within a few episodes, at a time the last bits of training move). A zero or uniformly random
+# policy scores 0.40 on Pendulum's 200-step episodes, so the threshold 0.5 asks for learning.
+# The paper hurdle trains the paper Pendulum budget (100 episodes) on one seed.
 # Ant / Humanoid: the paper trains 1,000 episodes (App. C) and evaluates N_eval = 32 (Sec. 4).
 # Quick (see the module docstring): ~5 CPU-min per Ant evaluation with 4 seeds here.
 _BRAX = ("ant", "humanoid")
@@ -222,7 +225,7 @@ BUDGETS: Registry[Budget] = Registry("budget", {
                     eval_episodes=4, hyperparams=_QUICK_HP,
                     env_eval_episodes=dict.fromkeys(_BRAX, 2), grid_stride=dict.fromkeys(_BRAX, 4),
                     protocols={"pendulum": "train200-eval200"},
-                    hurdle=Hurdle(train_episodes=40, eval_episodes=3, threshold=0.5,
+                    hurdle=Hurdle(train_episodes=60, eval_episodes=3, threshold=0.5,
                                   hyperparams=_QUICK_HP)),
     # Middle rung of the pendulum-quick and cartpole ladders (metapg_gp.search.ladder): the
     # quick networks trained longer and evaluated on more episodes. Measured on Pendulum
@@ -233,7 +236,7 @@ BUDGETS: Registry[Budget] = Registry("budget", {
                      env_eval_episodes=dict.fromkeys(_BRAX, 4),
                      grid_stride=dict.fromkeys(_BRAX, 4),
                      protocols={"pendulum": "train200-eval200"},
-                     hurdle=Hurdle(train_episodes=40, eval_episodes=3, threshold=0.5,
+                     hurdle=Hurdle(train_episodes=60, eval_episodes=3, threshold=0.5,
                                    hyperparams=_QUICK_HP)),
     # The cheap Walker rungs that the Walker fidelity study measures beside `medium` (quick
     # networks, 30 episodes): quick networks trained twice as long, and the paper's own

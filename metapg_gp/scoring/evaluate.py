@@ -45,6 +45,7 @@ from metapg_gp.scoring.training import (
     train_lockstep,
 )
 from metapg_gp.train import runtime
+from metapg_gp.train.numerics import stamp
 from metapg_gp.zoo import get_loss
 
 ENGINES = ("lockstep", "sb3")
@@ -78,6 +79,9 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
              hurdle_env: str | None = None, task: str | None = None,
              fingerprint: str | None = None, checkpoint: str | None = None) -> EvalResult:
     """Train on ``env`` with every seed and score the policies; never raises.
+
+    Every record carries ``extra["stamp"]``: the package version, the git commit and the
+    numerics fingerprint of the code that made it (:mod:`metapg_gp.train.numerics`).
 
     Args:
         graph: A loss graph, a zoo name or a graph JSON path (ignored by baselines).
@@ -114,6 +118,22 @@ def evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int],
         seed), ``extra["curves"]`` (training episode returns per seed),
         ``extra["diagnostics"]`` (entropy and actor gradient norm over training).
     """
+    record = _evaluate(graph, env, seeds, budget, kappa=kappa, hurdle=hurdle, device=device,
+                       reference_std=reference_std, engine=engine, protocol=protocol,
+                       threads=threads, hyperparams=hyperparams, algorithm=algorithm,
+                       hurdle_env=hurdle_env, task=task, fingerprint=fingerprint,
+                       checkpoint=checkpoint)
+    record.extra["stamp"] = stamp()
+    return record
+
+
+def _evaluate(graph: LossGraph | str, env: str, seeds: Sequence[int], budget: str | Budget, *,
+              kappa: float, hurdle: bool, device: str,
+              reference_std: tuple[float, float] | None, engine: str, protocol: str | None,
+              threads: int | None, hyperparams: Mapping[str, Any] | None, algorithm: str,
+              hurdle_env: str | None, task: str | None, fingerprint: str | None,
+              checkpoint: str | None) -> EvalResult:
+    """:func:`evaluate` without the stamp."""
     start, cpu0 = time.monotonic(), time.process_time()
     record: dict[str, Any] = {"env": str(env), "budget": getattr(budget, "name", str(budget))}
     digest = fingerprint
@@ -229,8 +249,24 @@ def evaluate_many(graphs: Sequence[LossGraph | str], env: str, seeds: Sequence[i
             hyperparams, hurdle_env, task: As :func:`evaluate`.
 
     Returns:
-        One record per graph, in order.
+        One record per graph, in order (stamped as :func:`evaluate`'s).
     """
+    records = _evaluate_many(graphs, env, seeds, budget, kappa=kappa, hurdle=hurdle,
+                             device=device, reference_std=reference_std, protocol=protocol,
+                             threads=threads, hyperparams=hyperparams, hurdle_env=hurdle_env,
+                             task=task, fingerprints=fingerprints)
+    for r in records:
+        r.extra["stamp"] = stamp()
+    return records
+
+
+def _evaluate_many(graphs: Sequence[LossGraph | str], env: str, seeds: Sequence[int],
+                   budget: str | Budget, *, kappa: float, hurdle: bool, device: str,
+                   reference_std: tuple[float, float] | None, protocol: str | None,
+                   threads: int | None, hyperparams: Mapping[str, Any] | None,
+                   hurdle_env: str | None, task: str | None,
+                   fingerprints: Sequence[str | None] | None) -> list[EvalResult]:
+    """:func:`evaluate_many` without the stamps."""
     graphs = list(graphs)
     digests = list(fingerprints) if fingerprints is not None else [None] * len(graphs)
     alone = dict(kappa=kappa, hurdle=hurdle, device=device, reference_std=reference_std,

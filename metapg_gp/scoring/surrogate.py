@@ -155,6 +155,15 @@ def evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "qu
                       **common)
 
 
+def evaluate_many(graphs: Sequence[LossGraph], env: str, seeds: Sequence[int],
+                  budget: str = "quick", *, fingerprints: Sequence[str | None] | None = None,
+                  **options: Any) -> list[EvalResult]:
+    """:func:`evaluate` of each graph: the batched counterpart of the surrogate, so the
+    search's groups (one task, several candidates) are tested without RL training."""
+    del fingerprints  # the surrogate hashes each graph itself
+    return [evaluate(g, env, seeds, budget, **options) for g in graphs]
+
+
 def slow_evaluate(graph: LossGraph, env: str, seeds: Sequence[int], budget: str = "quick", *,
                   kappa: float = 1.0, hurdle: bool = True, device: str = "cpu",
                   reference_std: tuple[float, float] | None = None,

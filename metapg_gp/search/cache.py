@@ -16,7 +16,7 @@ from metapg_gp.genome.graph import LossGraph
 from metapg_gp.scoring.records import EvalResult
 from metapg_gp.search.keys import graph_hash, key_fingerprint
 from metapg_gp.search.store import RunStore
-from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_group, run_task
+from metapg_gp.search.tasks import EvalSpec, EvalTask, batches, crashed, run_group, run_task
 
 
 @dataclass(frozen=True)
@@ -67,15 +67,17 @@ class CachedEvaluation:
         group: Evaluations of one spec sent to a worker together, trained as one lockstep
             (:func:`~metapg_gp.search.tasks.run_group`; 1: one by one). The records are
             those of one by one, so the store and the counts do not depend on it.
+        workers: The backend's workers: a batch is split so that each gets work (groups of
+            at most ``ceil(pending / workers)``).
     """
 
     def __init__(self, spec: EvalSpec, *, store: RunStore, map: Callable[..., Any],
                  evaluate: Callable[[EvalTask], EvalResult] = run_task,
-                 cache_from: Sequence[str] = (), group: int = 1) -> None:
+                 cache_from: Sequence[str] = (), group: int = 1, workers: int = 1) -> None:
         if group < 1:
             raise ValueError(f"group must be at least 1, got {group}")
         self.spec, self.store, self.map, self.evaluate = spec, store, map, evaluate
-        self.group = group
+        self.group, self.workers = group, max(1, workers)
         self._cache_dirs = list(cache_from)
         self._caches: list[RunStore] | None = None
         self._generation: int | None = None
@@ -162,13 +164,14 @@ class CachedEvaluation:
         return Outcome(pending.key, record, "evaluated")
 
     def groups(self, pending: Sequence[Pending]) -> list[list[int]]:
-        """Positions of ``pending`` in groups of at most :attr:`group` of one spec, in order
-        (a spec change closes a group)."""
+        """Positions of ``pending`` in groups of one spec, in order (a spec change closes a
+        group), of at most :attr:`group` and at most ``ceil(len(pending) / workers)``."""
+        size = max(1, min(self.group, -(-len(pending) // self.workers)))
         out: list[list[int]] = []
         tail = None
         for i, p in enumerate(pending):
             spec_tail = p.spec.key("")
-            if out and spec_tail == tail and len(out[-1]) < self.group:
+            if out and spec_tail == tail and len(out[-1]) < size:
                 out[-1].append(i)
             else:
                 out.append([i])
@@ -225,7 +228,8 @@ class CachedEvaluation:
             pos, p = pending[i]
             known(pos, self.commit(p, record))
 
-        if pending and self.group > 1 and self.evaluate is run_task:
+        if pending and self.group > 1 and self.evaluate is run_task \
+                and batches(self.spec.evaluator):
             groups = self.groups([p for _, p in pending])
 
             def finished_group(j: int, records: list[EvalResult]) -> None:

@@ -4,8 +4,9 @@ the tuning's Optuna study, alike.
 Connections are in autocommit mode (``isolation_level`` None; a writer opens its own
 transactions). A writer uses the WAL journal with ``synchronous=NORMAL``: a commit survives a
 killed process without an fsync, and readers never block the driver. A reader opens the file
-read-only, and as immutable where the directory cannot be written (WAL needs its ``-shm``
-file beside the database).
+read-only and writes nothing beside it: as immutable when there is no write-ahead log (no
+writer, nothing unmerged: a committed result, a finished run), else read-only through the
+log, and as immutable where the directory cannot be written (WAL needs its ``-shm`` file).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ def connect(path: str | Path, *, readonly: bool = False) -> sqlite3.Connection:
     if path == ":memory:" or not readonly:
         return sqlite3.connect(path, timeout=TIMEOUT_S, isolation_level=None)
     uri = Path(path).resolve().as_uri()
+    if not Path(path + "-wal").exists():  # no writer, nothing unmerged: touch nothing at all
+        return sqlite3.connect(f"{uri}?immutable=1", uri=True, isolation_level=None)
     db = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=TIMEOUT_S, isolation_level=None)
     try:
         db.execute("SELECT name FROM sqlite_master LIMIT 1").fetchall()

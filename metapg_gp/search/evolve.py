@@ -147,7 +147,8 @@ class Evolution:
                        if config.crossover else None), cxpb=config.crossover)
         self.evaluation = CachedEvaluation(config.eval_spec(), store=self.store,
                                            map=self.backend.map, cache_from=config.cache_from,
-                                           group=config.group)
+                                           group=config.group,
+                                           workers=self.backend.workers_count)
         self.stats = make_statistics(config.objectives)
         self.logbook = tools.Logbook()
         self.logbook.header = [*LOG_COUNTS, *self.stats.fields]

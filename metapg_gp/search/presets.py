@@ -84,8 +84,11 @@ def _paper(env: str, label: str) -> Preset:
 
 
 PRESETS: Registry[Preset] = Registry("preset", {p.name: p for p in (
+    # group 6: a worker trains six candidates as one lockstep, 1.6-1.75x less CPU per
+    # quick-budget candidate (docs/results/trainer-batched); generational, so the run's
+    # records and front are those of group 1
     Preset(name="pendulum-quick", env="pendulum", population=12, generations=5,
-           max_evaluations=None, seeds=2, budget="quick",
+           max_evaluations=None, seeds=2, budget="quick", settings={"group": 6},
            description="smoke run: a small front on Gym Pendulum in < 10 min on 2 cores"),
     Preset(name="pendulum-ladder", env="pendulum", population=24, generations=None,
            max_evaluations=400, seeds=3, budget="paper",

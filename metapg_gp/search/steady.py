@@ -40,12 +40,18 @@ from metapg_gp.search.keys import key_fingerprint
 from metapg_gp.search.loop import as_individual
 from metapg_gp.search.nsga import assign_rank_crowding
 from metapg_gp.search.store import Member
-from metapg_gp.search.tasks import EvalSpec, EvalTask, crashed, run_group
+from metapg_gp.search.tasks import EvalSpec, EvalTask, batches, crashed, run_group, run_task
 
 
 def _crashed(item: EvalTask | list[EvalTask], exc: BaseException) -> Any:
     """The stand-in record(s) of a task or group whose worker died."""
     return [crashed(t, exc) for t in item] if isinstance(item, list) else crashed(item, exc)
+
+
+def run_job(item: EvalTask | list[EvalTask]) -> Any:
+    """A worker's job (a module function, so process and Ray workers can unpickle it): one
+    task's record, or a group's records (a list)."""
+    return run_group(item) if isinstance(item, list) else run_task(item)
 
 
 class AsyncEvolution(Evolution):
@@ -61,15 +67,15 @@ class AsyncEvolution(Evolution):
         self._pool: Any = None
         self._to_resubmit: list[Member] = []
         self._finishing: list[tuple[Any, Outcome]] = []  # a group's members yet to join
+        self._group = self.config.group
 
     # --------------------------------------------------------------------- template
     def _begin(self) -> None:
-        self._pool = self.backend.pool(self._run_job, on_error=_crashed)
+        custom = self.evaluation.evaluate is not run_task  # a test's task function: no groups
+        self._group = self.config.group if not custom and batches(self.config.evaluator) else 1
+        self._pool = self.backend.pool(self.evaluation.evaluate if custom else run_job,
+                                       on_error=_crashed)
         super()._begin()
-
-    def _run_job(self, item: EvalTask | list[EvalTask]) -> Any:
-        """One task's record, or a group's records (a list)."""
-        return run_group(item) if isinstance(item, list) else self.evaluation.evaluate(item)
 
     def step(self) -> None:
         """Fill the free workers, then take the next finished offspring (nothing is in
@@ -152,7 +158,7 @@ class AsyncEvolution(Evolution):
         rejections join at once."""
         while len(self._order) < self.workers and not self.done():
             job: list[tuple[Any, Pending]] = []
-            while len(job) < self.config.group and not self.done():
+            while len(job) < self._group and not self.done():
                 child, spec = self._next_job()
                 if spec is not None and job:
                     break  # a promotion goes alone (it is offered again to the next worker)

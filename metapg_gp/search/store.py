@@ -99,6 +99,39 @@ class Member:
     key: str
 
 
+def _foreign_format(where: str, fmt: Any) -> str:
+    """The one line for a store of another format (a newer one, or not ours)."""
+    text = str(fmt)
+    if text.startswith("metapg-run/") and text[len("metapg-run/"):].isdigit() \
+            and int(text[len("metapg-run/"):]) > int(FORMAT.rsplit("/", 1)[1]):
+        return (f"{where} was written by a newer metapg-gp (store format {text}; this version "
+                f"reads {PLAIN_FORMAT} and {FORMAT}): upgrade metapg-gp to open it; nothing "
+                "was changed")
+    return f"{where}: unsupported run store format {text!r}; nothing was changed"
+
+
+def _lock_writer(path: str) -> Any:
+    """An exclusive lock on ``path + ".lock"`` held while this process writes the store (two
+    writers would interleave generations); released when the store closes or the process
+    dies. None for an in-memory store.
+
+    Raises:
+        StoreError: another process holds it (one line).
+    """
+    if path == ":memory:" or path.startswith("file:"):
+        return None
+    import fcntl
+
+    lock = open(path + ".lock", "a+")  # noqa: SIM115 - held until close()
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.close()
+        raise StoreError(f"{Path(path).parent} is being written by another metapg process; "
+                         "wait for it to end (or stop it) before writing this run") from None
+    return lock
+
+
 def _dumps(x: Any) -> str:
     return json.dumps(x, allow_nan=True, sort_keys=True)
 
@@ -122,34 +155,37 @@ class RunStore:
             self.db = connect(self.path, readonly=readonly)
         except sqlite3.Error as exc:
             raise StoreError(f"{where} is not a MetaPG run store ({exc})") from None
+        self._lock: Any = None
         try:
             names = {r[0] for r in self.db.execute(
                 "SELECT name FROM sqlite_master WHERE type='table'").fetchall()}
             if not create and "meta" not in names:
                 raise StoreError(f"{where} is not a MetaPG run store (no meta table)")
+            row = (self.db.execute("SELECT value FROM meta WHERE key='format'").fetchone()
+                   if "meta" in names else None)
+            fmt = FORMAT if row is None else _loads(row[0], where)
+            if fmt not in (FORMAT, PLAIN_FORMAT):  # checked before anything is written
+                raise StoreError(_foreign_format(where, fmt))
             if not readonly:
+                self._lock = _lock_writer(self.path)
                 use_wal(self.db)
                 if not set(TABLES) <= names:
                     self.db.executescript(SCHEMA)
             elif not set(TABLES) <= names:
                 raise StoreError(f"{where} is not a complete MetaPG run store (tables "
                                  f"{sorted(set(TABLES) - names)} missing)")
-            row = self.db.execute("SELECT value FROM meta WHERE key='format'").fetchone()
-            fmt = FORMAT if row is None else _loads(row[0], where)
             if row is None and not readonly:
                 self.db.execute("INSERT INTO meta VALUES ('format', ?)", (json.dumps(FORMAT),))
-            elif fmt not in (FORMAT, PLAIN_FORMAT):
-                raise StoreError(f"{where}: unsupported run store format {row[0]}")
             # Whether this store writes packed columns (metapg_gp.search.schema).
             self.packed = fmt == FORMAT
             self.db.create_function("metapg_repack", 1, self._repack, deterministic=True)
             if not readonly and self.path != ":memory:":
                 self._file = _file_id(self.path)
         except StoreError:
-            self.db.close()
+            self.close()
             raise
         except sqlite3.Error as exc:
-            self.db.close()
+            self.close()
             raise StoreError(f"{where} is not a MetaPG run store ({exc})") from None
 
     # ------------------------------------------------------------------ guarded access
@@ -195,6 +231,11 @@ class RunStore:
             if self.readonly or "readonly" in str(exc):
                 raise StoreError(f"{self.path}: cannot write the run store ({exc}); is the "
                                  "run directory read-only?") from None
+            if "disk is full" in str(exc) or "disk I/O error" in str(exc):
+                raise StoreError(f"{self.path}: the disk is full ({exc}); the store keeps every "
+                                 "evaluation and checkpoint written before this one (a "
+                                 "checkpoint is one transaction): free some space, then "
+                                 f"metapg resume {self.run_dir}") from None
             raise StoreError(f"{self.path}: run store error ({exc})") from None
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path} is corrupt ({exc}); restore it from a copy or "
@@ -288,6 +329,9 @@ class RunStore:
 
     def close(self) -> None:
         self.db.close()
+        if self._lock is not None:
+            self._lock.close()  # releases the writer's lock
+            self._lock = None
 
     def __enter__(self) -> RunStore:
         return self

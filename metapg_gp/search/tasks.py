@@ -172,10 +172,17 @@ def run_task(task: EvalTask) -> EvalResult:
     return record
 
 
-BATCHED = {DEFAULT_EVALUATOR: "metapg_gp.scoring.evaluate:evaluate_many"}
+BATCHED = {DEFAULT_EVALUATOR: "metapg_gp.scoring.evaluate:evaluate_many",
+           "metapg_gp.scoring.surrogate:evaluate": "metapg_gp.scoring.surrogate:evaluate_many"}
 """Evaluators that have a batched counterpart (K graphs in one call, each record equal to
 the evaluator's own; docs/design.md "Many candidates in one lockstep"); a group of tasks of
 another evaluator runs one task after the other."""
+
+
+def batches(evaluator: str) -> bool:
+    """Whether ``evaluator`` has a batched counterpart (:data:`BATCHED`): groups of its tasks
+    pay; others run one task at a time (and so commit one record at a time)."""
+    return _MOVED.get(evaluator, evaluator) in BATCHED
 
 
 def run_group(tasks: Sequence[EvalTask]) -> list[EvalResult]:
