@@ -10,15 +10,48 @@ import the library inside their bodies, so ``metapg --help`` starts fast.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Sequence
 from functools import wraps
 from typing import Any, TypeVar
 
 import typer
+from typer.core import TyperGroup
 
 from metapg_gp.errors import MetaPGError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+
+class OneLineErrors(TyperGroup):
+    """The ``metapg`` group: a usage error (an unknown command or option, a value of the wrong
+    type) is one line on stderr with exit code 2, as the project's own errors are, instead of
+    click's usage box."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True,
+             windows_expand_args: bool = True, **extra: Any) -> Any:
+        try:
+            rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,
+                              standalone_mode=False, windows_expand_args=windows_expand_args,
+                              **extra)
+        except typer.Abort:
+            typer.echo("Aborted!", err=True)
+            sys.exit(1)
+        except typer.TyperException as exc:  # typer's click errors: usage and the like
+            code = int(getattr(exc, "exit_code", 2))
+            if type(exc).__name__ == "NoArgsIsHelpError":  # the help, as click prints it
+                typer.echo(exc.format_message())  # type: ignore[attr-defined]
+                sys.exit(code)
+            ctx = getattr(exc, "ctx", None)
+            where = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            text = " ".join(exc.format_message().split())  # type: ignore[attr-defined]
+            typer.echo(f"error: {text}{where}", err=True)
+            sys.exit(code)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, cls=OneLineErrors,
                   help="MetaPG: evolve actor-critic losses (policy and critic) from SAC.")
 bench_app = typer.Typer(no_args_is_help=True, help="Speed and search benchmarks.")
 reproduce_app = typer.Typer(no_args_is_help=True,

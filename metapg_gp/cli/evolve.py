@@ -38,12 +38,18 @@ def _objectives(text: str | None) -> tuple[tuple[str, float], ...] | None:
     """``"f_perf_adj,f_gen_adj,-instability_gen"`` -> ((name, +-1.0), ...)."""
     if text is None:
         return None
+    from metapg_gp.scoring.fitness import SCORE_NAMES
+
     out = []
     for part in filter(None, (p.strip() for p in text.split(","))):
         weight = -1.0 if part.startswith("-") else 1.0
         out.append((part.lstrip("+-"), weight))
     if not out:
         raise fail("--objectives needs at least one score name, e.g. f_perf_adj,f_gen_adj")
+    unknown = [name for name, _ in out if name not in SCORE_NAMES]
+    if unknown:
+        raise fail(f"--objectives: unknown score {unknown[0]!r}; expected names from: "
+                   f"{', '.join(SCORE_NAMES)} ('-' before a name minimizes it)")
     return tuple(out)
 
 

@@ -3,6 +3,8 @@ app by :mod:`metapg_gp.cli`."""
 
 from __future__ import annotations
 
+import math
+
 import typer
 
 from metapg_gp.cli.base import THREADS_HELP, at_least, fail, user_errors
@@ -33,8 +35,15 @@ def train_cmd(
 
     at_least(seeds, 1, "--seeds")
     at_least(threads, 1, "--threads")
+    if not (math.isfinite(kappa) and kappa >= 0):
+        raise fail(f"--kappa must be a finite number >= 0, got {kappa}")
     if engine not in ENGINES:
         raise fail(f"unknown engine {engine!r}; expected one of: {', '.join(ENGINES)}")
+    from metapg_gp.train.baselines import BASELINES
+
+    if algorithm != "graph" and algorithm not in BASELINES:
+        raise fail(f"unknown algorithm {algorithm!r}; expected graph or one of: "
+                   f"{', '.join(BASELINES)}")
     plan = get_budget(budget)
     spec = plan.spec(env, protocol=protocol)
     graph = get_loss(loss) if algorithm == "graph" else loss

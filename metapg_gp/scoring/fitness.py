@@ -43,6 +43,11 @@ def instability(per_seed: Sequence[float] | np.ndarray, reference_std: float) ->
     return float(np.asarray(per_seed, dtype=np.float64).std() / max(reference_std, 1e-12))
 
 
+SCORE_NAMES = ("f_perf", "f_gen", "f_perf_std", "f_gen_std", "f_perf_adj", "f_gen_adj",
+               "instability_perf", "instability_gen")
+"""Every score :func:`summarize` can give: the objectives a search may name."""
+
+
 def summarize(perf: Sequence[float] | np.ndarray, gen: Sequence[float] | np.ndarray, *,
               kappa: float = 1.0,
               reference_std: tuple[float, float] | None = None) -> dict[str, float]:
